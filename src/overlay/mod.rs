@@ -26,6 +26,7 @@ use opencv::imgcodecs;
 use opencv::imgproc;
 use opencv::prelude::*;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 pub const WIDTH: i32 = 1280;
 pub const HEIGHT: i32 = 720;
@@ -415,9 +416,18 @@ fn mini_map(
     Ok(())
 }
 
-/// Writes the composited frames (`<dir>/NNNNNN.jpg`, every `every`-th processed frame; `.png` with
-/// [`OverlaySink::png`] for lossless inspection).
+/// A consumer of the single composited video channel: the pilot's window, the RTP/MJPEG streams. Called
+/// from the output thread with every composed frame; an output must not block for long (drop instead).
+pub trait VideoOut: Send {
+    fn name(&self) -> &'static str;
+    fn push(&mut self, frame: &Arc<Mat>, index: u64, t_us: u64) -> Result<(), PipelineError>;
+}
+
+/// Composes the overlay frame and hands it to the video outputs; also writes the frames to disk
+/// (`<dir>/NNNNNN.jpg`, every `every`-th processed frame; `.png` with [`OverlaySink::png`] for lossless
+/// inspection).
 pub struct OverlaySink {
+    outputs: Vec<Box<dyn VideoOut>>,
     dir: PathBuf,
     ext: &'static str,
     every: u64,
@@ -438,6 +448,7 @@ impl OverlaySink {
             source,
         })?;
         Ok(Self {
+            outputs: Vec::new(),
             dir: dir.to_path_buf(),
             ext: "jpg",
             every: every.max(1),
@@ -456,6 +467,11 @@ impl OverlaySink {
     /// Write PNG instead of JPEG.
     pub fn png(mut self) -> Self {
         self.ext = "png";
+        self
+    }
+    /// Also send every composed frame to `out` (window, stream).
+    pub fn with_output(mut self, out: Box<dyn VideoOut>) -> Self {
+        self.outputs.push(out);
         self
     }
 }
@@ -491,7 +507,13 @@ impl Sink for OverlaySink {
             findings: &r.findings,
             alarm,
         };
-        let img = compose(r, &st)?;
+        let img = Arc::new(compose(r, &st)?);
+        for o in &mut self.outputs {
+            // One failing stream must not stop the others or the disk copy: log it and go on.
+            if let Err(e) = o.push(&img, r.index, r.t_us) {
+                tracing::warn!(output = o.name(), "video output failed: {e}");
+            }
+        }
         let path = self.dir.join(format!("{:06}.{}", r.index, self.ext));
         let mut buf = Vector::<u8>::new();
         let params = if self.ext == "jpg" {
@@ -499,7 +521,7 @@ impl Sink for OverlaySink {
         } else {
             Vector::new()
         };
-        imgcodecs::imencode(&format!(".{}", self.ext), &img, &mut buf, &params)?;
+        imgcodecs::imencode(&format!(".{}", self.ext), &*img, &mut buf, &params)?;
         // Temporary name + rename: a reader (or a crash) never sees half a frame.
         let tmp = path.with_extension(format!("{}.tmp", self.ext));
         std::fs::write(&tmp, buf.as_slice()).map_err(|source| PipelineError::Io {
