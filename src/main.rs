@@ -51,13 +51,19 @@ enum Cmd {
         #[command(subcommand)]
         cmd: cmd_journal::JournalCmd,
     },
-    /// Write the inspection report (HTML) and GIS exports (GeoJSON, KML, CSV) of a flight directory.
+    /// Write the inspection report (HTML, PDF) and GIS exports (GeoJSON, KML, CSV) of a flight directory.
     Report {
         /// Flight directory (holds journal.lsj and evidence/).
         dir: PathBuf,
         /// Output folder (default: <dir>/report).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Line file with the tower positions (default: line.toml or line.json in <dir> or its parent).
+        #[arg(long)]
+        line: Option<PathBuf>,
+        /// Telemetry log of the flight (default: the one the journal names, else flight.tlog in <dir> or its parent).
+        #[arg(long)]
+        tlog: Option<PathBuf>,
         #[arg(long)]
         json: bool,
     },
@@ -179,7 +185,17 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Eval { cmd } => cmd_eval::run(cmd),
         Cmd::Bench { cmd } => cmd_bench::run(cmd),
         Cmd::Journal { cmd } => cmd_journal::run(cmd),
-        Cmd::Report { dir, out, json } => report(dir, out, json),
+        Cmd::Report {
+            dir,
+            out,
+            line,
+            tlog,
+            json,
+        } => report(
+            dir,
+            linescout::report::ReportOptions { out, line, tlog },
+            json,
+        ),
         Cmd::Sim { cmd } => cmd_sim::run(cmd),
         Cmd::Replay(a) => cmd_pipe::replay(a),
     }
@@ -314,17 +330,20 @@ fn rectify(a: RectifyArgs) -> Result<()> {
     Ok(())
 }
 
-fn report(dir: PathBuf, out: Option<PathBuf>, json: bool) -> Result<()> {
-    let r = linescout::report::write_report(&dir, out.as_deref())?;
+fn report(dir: PathBuf, opts: linescout::report::ReportOptions, json: bool) -> Result<()> {
+    let r = linescout::report::write_report_with(&dir, &opts)?;
     if json {
         println!("{}", serde_json::to_string(&r)?);
         return Ok(());
     }
-    println!("{} findings, {} alarms", r.findings, r.alarms);
+    println!(
+        "{} findings, {} alarms; {} PDF pages; track {} points, {} towers; {:.0} ms (PDF {:.0} ms)",
+        r.findings, r.alarms, r.pdf_pages, r.track_points, r.towers, r.total_ms, r.pdf_ms
+    );
     if r.torn_tail_bytes > 0 || r.damaged_regions > 0 {
         println!("note: the journal had a torn tail of {} bytes and {} damaged regions; everything before them is in the report", r.torn_tail_bytes, r.damaged_regions);
     }
-    for p in [&r.html, &r.geojson, &r.kml, &r.csv] {
+    for p in [&r.html, &r.pdf, &r.geojson, &r.kml, &r.csv] {
         println!("wrote {}", p.display());
     }
     Ok(())

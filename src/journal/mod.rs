@@ -112,6 +112,16 @@ pub struct FlightInfo {
     pub autopilot: Option<String>,
     pub rig_file: Option<String>,
     pub line: Option<String>,
+    /// The flight's telemetry log, where the report finds the track (absolute, or relative to the
+    /// flight directory).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tlog: Option<String>,
+    /// The line file (tower positions), same convention.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub line_file: Option<String>,
+    /// Weather as the crew noted it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weather: Option<String>,
 }
 
 /// A journal record.

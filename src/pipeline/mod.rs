@@ -737,6 +737,12 @@ impl Output {
             "end of recording"
         };
         let last = self.last_t_us;
+        // A recording usually stops a little before touchdown: when the telemetry has the landing and
+        // the stream simply ended, the flight did land — write the landing report as in flight.
+        if let (Some(tl), false, false) = (self.landing, self.landed_done, stopped) {
+            self.landed_done = true;
+            self.call(|s| s.on_landing(tl));
+        }
         self.call(|s| s.finish(stop_reason, last));
         let dropped_per_link: Vec<u64> = shared
             .dropped

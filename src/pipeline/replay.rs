@@ -107,6 +107,16 @@ pub fn replay(
         t_us: t0 as i64,
         software: format!("linescout {} replay", env!("CARGO_PKG_VERSION")),
         rig_file: Some(rel("rig", "rig.yml").display().to_string()),
+        // Absolute, so the report finds them from the output folder wherever that is.
+        tlog: std::path::absolute(rel("tlog", "flight.tlog"))
+            .ok()
+            .map(|p| p.display().to_string()),
+        line_file: ["line.toml", "line.json"]
+            .iter()
+            .map(|n| flight.join(n))
+            .find(|p| p.is_file())
+            .and_then(|p| std::path::absolute(p).ok())
+            .map(|p| p.display().to_string()),
         ..FlightInfo::default()
     };
     let journal = JournalSink::create(&out, info)?;

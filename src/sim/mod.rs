@@ -465,6 +465,11 @@ pub fn record(opts: &RecordOptions) -> Result<RecordSummary> {
     };
     let gt_json = serde_json::to_vec_pretty(&gt).map_err(|e| SimError::Options(e.to_string()))?;
     write(&out.join("ground_truth.json"), &gt_json)?;
+    // The tower list a utility would hand over with the job, so reports name towers and spans.
+    write(
+        &out.join("line.toml"),
+        sim_line_file(&cfg.name, &cfg.line, &gt.towers).as_bytes(),
+    )?;
     let manifest = Manifest {
         scene: cfg.name.clone(),
         scene_file: opts.scene.display().to_string(),
@@ -534,6 +539,27 @@ pub fn render_still(scene: &Path, t_s: f64, scale: f64, stem: &Path) -> Result<(
     Ok((lp, rp))
 }
 
+/// `line.toml` of a simulated line: its towers in order (IDs "T0", "T1", …).
+pub fn sim_line_file(name: &str, line: &scene::LineConfig, towers: &[truth::TowerTruth]) -> String {
+    crate::report::line::LineFile {
+        name: name.to_string(),
+        voltage_kv: Some(line.voltage_kv),
+        required_clearance_m: Some(line.required_clearance_m),
+        tower_radius_m: None,
+        towers: towers
+            .iter()
+            .map(|t| crate::report::line::LineTower {
+                id: format!("T{}", t.id),
+                lat_deg: t.base.lat_deg,
+                lon_deg: t.base.lon_deg,
+                base_alt_m: Some(t.base.alt_m),
+                height_m: Some(t.height_m),
+            })
+            .collect(),
+    }
+    .to_toml()
+}
+
 /// Record unless `out` already holds a complete recording of the same scene and options.
 pub fn record_or_reuse(opts: &RecordOptions) -> Result<RecordSummary> {
     if let Some(m) = existing_recording(opts) {
@@ -541,6 +567,16 @@ pub fn record_or_reuse(opts: &RecordOptions) -> Result<RecordSummary> {
             .map_err(|e| {
                 SimError::Options(format!("{}: {e}", opts.out.join(&m.ground_truth).display()))
             })?;
+        // Recordings made before line.toml existed get one (the scene is the same: same fingerprint).
+        if !opts.out.join("line.toml").is_file() {
+            let sim = Simulation::load(&opts.scene, opts.scale, opts.seed)?;
+            let (towers, _, _, _) = truth::static_truth(&sim.world);
+            let cfg = &sim.world.cfg;
+            write(
+                &opts.out.join("line.toml"),
+                sim_line_file(&cfg.name, &cfg.line, &towers).as_bytes(),
+            )?;
+        }
         let len = |k: &str| gt.get(k).and_then(|v| v.as_array()).map_or(0, |a| a.len());
         let violations = gt.get("spans").and_then(|v| v.as_array()).map_or(0, |a| {
             a.iter()
