@@ -17,7 +17,7 @@ h1{font-size:1.5em;margin:.4em 0}h2{font-size:1.15em;margin:1.4em 0 .4em;border-
 .tw{overflow-x:auto;background:#fff;border-radius:6px;box-shadow:0 1px 2px #0002}
 table{border-collapse:collapse;width:100%;font-size:.9em}th,td{padding:5px 8px;border-bottom:1px solid #e3e8ee;text-align:left;white-space:nowrap}
 th{background:#e9eef3}td.n{text-align:right;font-variant-numeric:tabular-nums}table.kv td{white-space:normal}
-img.th{height:56px;border-radius:3px}svg{max-width:100%;height:auto;display:block}
+img.th{height:56px;border-radius:3px}svg{width:100%;height:auto;display:block}
 .note{color:#555;font-size:.9em}
 "#;
 

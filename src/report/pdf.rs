@@ -584,7 +584,7 @@ pub fn render(m: &Model, flight_dir: &Path) -> Result<PdfOut, PdfError> {
             col("#", 16.0, R),
             col("ID", 48.0, L),
             col("Tower/span", 56.0, L),
-            col("Type", 50.0, L),
+            col("Type", 66.0, L),
             col("Latitude", 48.0, R),
             col("Longitude", 48.0, R),
             col("Alt m", 30.0, R),
@@ -593,7 +593,7 @@ pub fn render(m: &Model, flight_dir: &Path) -> Result<PdfOut, PdfError> {
             col("Caps", 26.0, R),
             col("Conf.", 32.0, R),
             col("Sightings", 44.0, R),
-            col("Evidence", CONTENT_W - 454.0, L),
+            col("Evidence", CONTENT_W - 470.0, L),
         ];
         let rows = ins
             .iter()
@@ -603,7 +603,7 @@ pub fn render(m: &Model, flight_dir: &Path) -> Result<PdfOut, PdfError> {
                     txt(it.n.to_string()),
                     txt(f.id.clone()),
                     txt(Model::place_label(it)),
-                    txt(attr(f, &["type", "insulator_type"])),
+                    txt(attr(f, &["type", "insulator_type"]).replace('_', " ")),
                     txt(format!("{:.6}", f.lat_deg)),
                     txt(format!("{:.6}", f.lon_deg)),
                     txt(format!("{:.1}", f.alt_m)),
@@ -653,9 +653,9 @@ pub fn render(m: &Model, flight_dir: &Path) -> Result<PdfOut, PdfError> {
         let cols = [
             col("#", 20.0, R),
             col("ID", 56.0, L),
-            col("Span", 80.0, L),
+            col("Span", 66.0, L),
             col("Tree height m", 62.0, R),
-            col("Distance to conductor m", 100.0, R),
+            col("Distance to conductor m", 114.0, R),
             col("Required m", 56.0, R),
             col("Severity", 56.0, L),
             col("Evidence", CONTENT_W - 430.0, L),
