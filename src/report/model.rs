@@ -32,6 +32,9 @@ pub struct AlarmRow {
     pub finding: Option<String>,
 }
 
+/// A time series (UNIX µs, value).
+pub type Series<T> = Vec<(i64, T)>;
+
 pub struct Model<'a> {
     pub contents: &'a JournalContents,
     pub flight: String,
@@ -44,8 +47,8 @@ pub struct Model<'a> {
     /// (label, value) rows of the data-quality section.
     pub quality: Vec<(String, String)>,
     /// h_acc (m) and fix type over time, from the tlog when there is one, else the journal's samples.
-    pub hacc: Vec<(i64, f64)>,
-    pub fix: Vec<(i64, u8)>,
+    pub hacc: Series<f64>,
+    pub fix: Series<u8>,
     pub notes: Vec<String>,
 }
 
@@ -179,14 +182,14 @@ impl<'a> Model<'a> {
         let times: Vec<i64> = c
             .records
             .iter()
-            .filter_map(|r| match r {
-                Record::FlightStart(i) => Some(i.t_us),
-                Record::Sighting { sighting, .. } => Some(sighting.t_us),
+            .map(|r| match r {
+                Record::FlightStart(i) => i.t_us,
+                Record::Sighting { sighting, .. } => sighting.t_us,
                 Record::Alarm { t_us, .. }
                 | Record::Mark { t_us, .. }
                 | Record::Quality { t_us, .. }
                 | Record::Resume { t_us, .. }
-                | Record::FlightEnd { t_us, .. } => Some(*t_us),
+                | Record::FlightEnd { t_us, .. } => *t_us,
             })
             .filter(|t| *t > 0)
             .collect();
@@ -317,7 +320,7 @@ impl<'a> Model<'a> {
                 _ => None,
             })
             .collect();
-        let (hacc, fix): (Vec<(i64, f64)>, Vec<(i64, u8)>) = match &track {
+        let (hacc, fix): (Series<f64>, Series<u8>) = match &track {
             Some(t) if !t.gps.is_empty() => (
                 t.gps
                     .iter()

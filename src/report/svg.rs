@@ -24,6 +24,9 @@ pub fn severity_colour(kind: FindingKind, s: Severity) -> &'static str {
     }
 }
 
+/// Draws a legend symbol at an x position.
+type LegendSymbol = Box<dyn Fn(f64) -> String>;
+
 /// A round length (1, 2, 5 × 10^k) not above `target`.
 fn round_length(target: f64) -> f64 {
     let mag = 10f64.powf(target.max(1e-3).log10().floor());
@@ -183,7 +186,7 @@ pub fn map_svg(m: &Model) -> Option<String> {
     // Legend: each entry's symbol is drawn at the running x.
     let mut lx = bx + px + 60.0;
     let ly = MAP_H - 16.0;
-    let mut entries: Vec<(Box<dyn Fn(f64) -> String>, &str)> = Vec::new();
+    let mut entries: Vec<(LegendSymbol, &str)> = Vec::new();
     if m.track.is_some() {
         entries.push((
             Box::new(move |x| format!("<line x1=\"{x:.1}\" y1=\"{ly}\" x2=\"{:.1}\" y2=\"{ly}\" stroke=\"#2f7fd8\" stroke-width=\"2\"/>", x + 12.0)),
