@@ -2,7 +2,14 @@
 # (idempotent: only what is missing is installed).
 
 SHELL := /bin/bash
-APT_PACKAGES := pkg-config libopencv-dev clang libclang-dev opencv-doc socat
+# Build: pkg-config libopencv-dev clang libclang-dev. Test data: opencv-doc. Serial tests: socat.
+# Report checks: poppler-utils chromium fonts-dejavu-core. Window tests: xvfb + Mesa GL + imagemagick.
+# Video tests: GStreamer (x264enc from -ugly, avdec_h264 from -libav).
+APT_PACKAGES := pkg-config libopencv-dev clang libclang-dev opencv-doc socat \
+  poppler-utils chromium fonts-dejavu-core \
+  xvfb libgl1-mesa-dri libegl1 libegl-mesa0 libgl1 libxkbcommon-x11-0 imagemagick x11-utils \
+  gstreamer1.0-tools gstreamer1.0-plugins-base gstreamer1.0-plugins-good gstreamer1.0-plugins-bad \
+  gstreamer1.0-plugins-ugly gstreamer1.0-libav
 VENV := .venv
 PY := $(VENV)/bin/python
 PY_PACKAGES := pymavlink==2.4.49 pyserial==3.5
