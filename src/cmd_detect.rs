@@ -11,7 +11,9 @@ use std::path::PathBuf;
 
 #[derive(Args)]
 pub struct EvalInsulatorsArgs {
-    /// Dataset folder: images/ and labels/ (or labels/insulator/) with Pascal VOC XML.
+    /// Dataset folder: images/ and labels/ (or labels/insulator/) with Pascal VOC XML — or a recorded
+    /// simulator flight (a `sim record` folder with ground_truth.json): then every frame goes through the
+    /// depth stage and the detector runs with and without the depth map.
     #[arg(long)]
     data: PathBuf,
     /// Detector parameters (TOML, any subset of the DetectorConfig fields); defaults otherwise.
@@ -43,6 +45,9 @@ fn load_config(p: &Option<PathBuf>) -> Result<DetectorConfig> {
 
 pub fn eval_insulators(a: EvalInsulatorsArgs) -> Result<()> {
     let cfg = load_config(&a.config)?;
+    if a.data.join("ground_truth.json").is_file() {
+        return eval_insulators_sim(&a, &cfg);
+    }
     let r = eval::evaluate(&a.data, &cfg, a.save_overlays.as_deref())
         .with_context(|| format!("evaluation on {} failed", a.data.display()))?;
     if a.json {
@@ -243,5 +248,77 @@ pub fn bench_insulators(a: BenchInsulatorsArgs) -> Result<()> {
         slic_ms,
         peer_slic_ms / slic_ms.max(1e-9)
     );
+    Ok(())
+}
+
+fn eval_insulators_sim(a: &EvalInsulatorsArgs, cfg: &DetectorConfig) -> Result<()> {
+    use linescout::eval::insulators_sim;
+    let r = insulators_sim::evaluate(
+        &a.data,
+        cfg,
+        linescout::depth::DepthConfig::default(),
+        insulators_sim::TruthSelection::default(),
+        a.save_overlays.as_deref(),
+    )
+    .with_context(|| {
+        format!(
+            "evaluation on the simulated flight {} failed",
+            a.data.display()
+        )
+    })?;
+    if a.json {
+        // The keys at top level are the in-flight (RGB-D) mode; both modes are kept in full.
+        let mut v = serde_json::to_value(&r)?;
+        if let (Some(o), Ok(m)) = (v.as_object_mut(), serde_json::to_value(&r.with_depth)) {
+            if let Some(m) = m.as_object() {
+                for (k, x) in m {
+                    o.insert(k.clone(), x.clone());
+                }
+            }
+        }
+        println!("{v}");
+        return Ok(());
+    }
+    println!("insulator detection on the simulated flight {}", r.data);
+    println!(
+        "  frames {}  ({}x{})  required strings {}  don't-care {} (visible < {:.0} %, in image < {:.0} % or < {} px tall)",
+        r.images,
+        r.image_size[0],
+        r.image_size[1],
+        r.truths,
+        r.dont_care_truths,
+        r.selection.min_visible * 100.0,
+        r.selection.min_in_image * 100.0,
+        r.selection.min_box_px
+    );
+    println!(
+        "  depth stage: {:.1} ms per frame, {:.0} % of pixels known",
+        r.depth_ms_per_image,
+        r.depth_known_fraction * 100.0
+    );
+    println!(
+        "  mode           IoU   dets  ignored  matched  precision  recall     F1  success    ms"
+    );
+    for (name, m) in [
+        ("RGB-D", &r.with_depth),
+        ("colour+texture", &r.without_depth),
+    ] {
+        for (iou, p) in [("≥0.5", &m.iou50), ("≥0.3", &m.iou30)] {
+            println!(
+                "  {name:<14} {iou}  {:>5}  {:>7}  {:>7}  {:>9.3}  {:>6.3}  {:>5.3}  {:>5.1} %  {:>5.1}",
+                m.detections,
+                m.ignored_detections,
+                p.matched,
+                p.precision,
+                p.recall,
+                p.f1,
+                p.success_rate * 100.0,
+                m.ms_per_image
+            );
+        }
+    }
+    if let Some(o) = &a.save_overlays {
+        println!("  overlays in {}", o.display());
+    }
     Ok(())
 }

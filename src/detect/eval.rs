@@ -99,6 +99,14 @@ pub fn iou(a: &BoxPx, b: &BoxPx) -> f32 {
 
 /// Greedy one-to-one matching by descending IoU; returns the number of matched pairs.
 pub fn match_count(dets: &[BoxPx], truths: &[BoxPx], min_iou: f32) -> usize {
+    match_flags(dets, truths, min_iou)
+        .iter()
+        .filter(|&&m| m)
+        .count()
+}
+
+/// Greedy one-to-one matching by descending IoU; `true` for each detection that found a truth.
+pub fn match_flags(dets: &[BoxPx], truths: &[BoxPx], min_iou: f32) -> Vec<bool> {
     let mut pairs: Vec<(f32, usize, usize)> = Vec::new();
     for (i, d) in dets.iter().enumerate() {
         for (j, t) in truths.iter().enumerate() {
@@ -111,15 +119,13 @@ pub fn match_count(dets: &[BoxPx], truths: &[BoxPx], min_iou: f32) -> usize {
     pairs.sort_by(|a, b| b.0.total_cmp(&a.0));
     let mut du = vec![false; dets.len()];
     let mut tu = vec![false; truths.len()];
-    let mut n = 0;
     for (_, i, j) in pairs {
         if !du[i] && !tu[j] {
             du[i] = true;
             tu[j] = true;
-            n += 1;
         }
     }
-    n
+    du
 }
 
 #[derive(Debug, Clone, Copy, Serialize, Default)]
@@ -204,7 +210,13 @@ fn label_for(img: &Path, labels: &Path) -> PathBuf {
     labels.join(Path::new(&stem).with_extension("xml"))
 }
 
-fn prf(matched: usize, dets: usize, truths: usize, success: usize, images: usize) -> Prf {
+pub(crate) fn prf(
+    matched: usize,
+    dets: usize,
+    truths: usize,
+    success: usize,
+    images: usize,
+) -> Prf {
     let precision = if dets > 0 {
         matched as f64 / dets as f64
     } else {
