@@ -109,10 +109,9 @@ fn replay_runs_end_to_end_and_leaves_the_recording_alone() {
             p.display()
         );
     }
-    assert_eq!(
-        flight_end_reason(&o.out).as_deref(),
-        Some("end of recording")
-    );
+    // The recording stops before touchdown; the tlog has the landing, so the flight ends "landed" and the
+    // landing report is written (a stop request, below, does not count as a landing).
+    assert_eq!(flight_end_reason(&o.out).as_deref(), Some("landed"));
     let html = o
         .report_html
         .expect("report written at the end of the replay");
