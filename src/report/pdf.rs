@@ -559,12 +559,18 @@ pub fn render(m: &Model, flight_dir: &Path) -> Result<PdfOut, PdfError> {
 
     match svg::map_svg(m).and_then(|s| svg_tree(&s, &fontdb)) {
         Some(t) => {
-            // Keep the heading with the whole map.
-            l.heading(
-                "Map",
-                CONTENT_W * t.size().height() / t.size().width() + 6.0,
-            );
-            l.svg(t, CONTENT_W);
+            let ratio = t.size().height() / t.size().width();
+            // Shrink the map (to 65 % at least) rather than leave most of a page empty; the heading
+            // stays with the whole map either way.
+            let avail = BOTTOM - l.y - 34.0 - 6.0 - 16.0;
+            let full_h = CONTENT_W * ratio;
+            let w = if avail < full_h && avail >= 0.65 * full_h {
+                CONTENT_W * avail / full_h
+            } else {
+                CONTENT_W
+            };
+            l.heading("Map", w * ratio + 6.0);
+            l.svg(t, w);
             l.para(
                 "North up, local projection, no background map. Numbers are the findings' numbers (#) in the tables, in order along the line.",
                 7.5,
