@@ -11,6 +11,8 @@ pub enum EvalCmd {
     Insulators(crate::cmd_detect::EvalInsulatorsArgs),
     /// Stereo + GPS positioning of the simulator's insulator strings (true boxes as detections).
     Positioning(EvalPositioningArgs),
+    /// Vegetation on a simulator flight: tree heights, conductor lowest points, clearance violations.
+    Clearance(crate::cmd_vegetation::EvalClearanceArgs),
 }
 
 #[derive(clap::Args)]
@@ -77,5 +79,6 @@ pub fn run(cmd: EvalCmd) -> anyhow::Result<()> {
         EvalCmd::Lines(a) => crate::cmd_lines::eval_lines(a),
         EvalCmd::Insulators(a) => crate::cmd_detect::eval_insulators(a),
         EvalCmd::Positioning(a) => eval_positioning(a),
+        EvalCmd::Clearance(a) => crate::cmd_vegetation::eval_clearance(a),
     }
 }

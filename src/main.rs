@@ -15,6 +15,7 @@ mod cmd_lines;
 mod cmd_pipe;
 mod cmd_sim;
 mod cmd_telemetry;
+mod cmd_vegetation;
 
 #[derive(Parser)]
 #[command(

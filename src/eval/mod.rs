@@ -3,6 +3,7 @@
 //! Owns: reading a recorded flight's truth and manifest, running the product's own stages on it and scoring
 //! them. Must not touch: the stages' algorithms (it calls them as a user would) or the simulator.
 
+pub mod clearance;
 pub mod positioning;
 
 use std::path::{Path, PathBuf};

@@ -1,0 +1,162 @@
+//! `linescout eval clearance`: arguments and the printed table (the work is `linescout::eval::clearance`).
+
+use anyhow::{bail, Context, Result};
+use linescout::eval::clearance::{evaluate, ClearanceOptions, TreeBoxMode};
+use linescout::vegetation::{ClearanceTable, GroundSource};
+use std::path::PathBuf;
+
+#[derive(clap::Args)]
+pub struct EvalClearanceArgs {
+    /// A `linescout sim record` folder (ground_truth.json, manifest.json, flight.tlog, rig.yml, images).
+    dir: PathBuf,
+    /// Tree boxes: `truth` (oracle: the scene's tree solids projected through the rig) or `cnn`.
+    #[arg(long, default_value = "truth")]
+    tree_boxes: String,
+    /// Ground under a point: `stereo` (terrain from the flight's stereo points) or `home` (plane at home).
+    #[arg(long, default_value = "stereo")]
+    ground: String,
+    /// Clearance table (TOML); default: the built-in assets/clearance/fac003.toml.
+    #[arg(long)]
+    table: Option<PathBuf>,
+    /// Use the table's own utility margin instead of the scene's required clearance.
+    #[arg(long)]
+    table_margin: bool,
+    /// The flight's scene file, if the manifest's path does not resolve from here.
+    #[arg(long)]
+    scene: Option<PathBuf>,
+    /// Farthest point used (m); bounds the disparity search.
+    #[arg(long, default_value_t = 120.0)]
+    max_range_m: f64,
+    #[arg(long)]
+    json: bool,
+}
+
+fn f(x: f64) -> String {
+    if x.is_finite() {
+        format!("{x:.3}")
+    } else {
+        "–".into()
+    }
+}
+
+pub fn eval_clearance(a: EvalClearanceArgs) -> Result<()> {
+    let Some(tree_boxes) = TreeBoxMode::parse(&a.tree_boxes) else {
+        bail!("--tree-boxes {}: use `truth` or `cnn`", a.tree_boxes);
+    };
+    let Some(ground) = GroundSource::parse(&a.ground) else {
+        bail!("--ground {}: use `stereo` or `home`", a.ground);
+    };
+    let table = match &a.table {
+        Some(p) => ClearanceTable::load(p)?,
+        None => ClearanceTable::default_fac003(),
+    };
+    let opt = ClearanceOptions {
+        tree_boxes,
+        ground,
+        table,
+        margin_from_truth: !a.table_margin,
+        scene: a.scene.clone(),
+        max_range_m: a.max_range_m,
+        ..Default::default()
+    };
+    let r = evaluate(&a.dir, &opt).with_context(|| format!("evaluating {}", a.dir.display()))?;
+    if a.json {
+        println!("{}", serde_json::to_string(&r)?);
+        return Ok(());
+    }
+    println!(
+        "vegetation clearance on {} ({} frames, {} without pose)",
+        a.dir.display(),
+        r.frames,
+        r.frames_without_pose
+    );
+    println!(
+        "tree boxes: {}{}; ground: {:?}; required clearance {:.2} m (MVCD {:.2} m + margin)",
+        r.tree_boxes,
+        if r.tree_boxes_oracle {
+            " — ORACLE boxes, not a detector result"
+        } else {
+            ""
+        },
+        r.ground,
+        r.required_m,
+        r.mvcd_m
+    );
+    println!();
+    println!("{:<40} {:>10}", "metric", "value");
+    for (k, v) in [
+        (
+            "trees measured / true",
+            format!("{} / {}", r.trees, r.trees_true),
+        ),
+        ("tree height RMSE m", f(r.tree_height_rmse_m)),
+        (
+            "tree height RMSE m (home-plane ground)",
+            f(r.tree_height_rmse_home_plane_m),
+        ),
+        ("tree top altitude RMSE m", f(r.tree_top_z_rmse_m)),
+        ("ground under trees RMSE m", f(r.ground_rmse_m)),
+        ("conductor tracks", r.conductor_tracks.to_string()),
+        (
+            "conductors with observed lowest point",
+            r.conductors.to_string(),
+        ),
+        (
+            "conductor lowest-point height RMSE m",
+            f(r.conductor_height_rmse_m),
+        ),
+        (
+            "  same, home-plane ground",
+            f(r.conductor_height_rmse_home_plane_m),
+        ),
+        ("clearance RMSE m (per span)", f(r.clearance_rmse_m)),
+        ("violations true", r.violations_true.to_string()),
+        ("violations found", r.violations_found.to_string()),
+        ("violations missed", r.violations_missed.to_string()),
+        ("false alarms", r.false_alarms.to_string()),
+        ("ms per frame", format!("{:.0}", r.ms_per_frame)),
+    ] {
+        println!("{k:<40} {v:>10}");
+    }
+    println!();
+    println!(
+        "{:>4} {:>5} {:>6} {:>8} {:>8} {:>8} {:>8} {:>9} {:>10}",
+        "tree", "sight", "true h", "h", "h err", "top err", "gnd err", "dist m", "severity"
+    );
+    for t in &r.per_tree {
+        let o = |v: Option<f64>| v.map_or("–".to_string(), |x| format!("{x:.2}"));
+        println!(
+            "{:>4} {:>5} {:>6.2} {:>8} {:>8} {:>8} {:>8} {:>9} {:>10}{}",
+            t.truth_id,
+            t.sightings,
+            t.height_true_m,
+            o(t.height_m),
+            o(t.height_err_m),
+            o(t.top_z_err_m),
+            o(t.ground_err_m),
+            o(t.distance_m),
+            t.severity.map_or("–".into(), |s| format!("{s:?}")),
+            if t.violating_true { "  (violates)" } else { "" }
+        );
+    }
+    println!();
+    println!(
+        "{:>4} {:>5} {:>6} {:>7} {:>6} {:>9} {:>8} {:>8} {:>9}",
+        "span", "phase", "track", "points", "frames", "observed", "true h", "h err", "alt err"
+    );
+    for c in &r.per_conductor {
+        println!(
+            "{:>4} {:>5} {:>6} {:>7} {:>6} {:>9} {:>8.2} {:>8.2} {:>9.2}",
+            c.span,
+            c.phase,
+            c.track,
+            c.points,
+            c.frames,
+            c.lowest_observed,
+            c.height_true_m,
+            c.height_err_m,
+            c.lowest_alt_err_m
+        );
+    }
+    Ok(())
+}

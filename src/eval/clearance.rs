@@ -1,0 +1,669 @@
+//! `linescout eval clearance`: the vegetation stage on a recorded simulator flight, scored against the
+//! simulator's truth — tree heights, conductor lowest-point heights, clearances, violations.
+//!
+//! The stage runs as in flight: rectified pairs, poses interpolated from the flight's own tlog, the ground
+//! frame anchored at home from telemetry (`alt − relative_alt` minus the origin's height above the ground
+//! when landed). Tree boxes: `truth` = oracle boxes, the projections through the rig of the scene's tree
+//! solids (crown primitives + trunk foot) at each frame's true camera pose — an oracle for the detector, so
+//! that heights and clearances are measured alone, and labelled as such in every output; `cnn` = the
+//! trained detector (branch `trees`, not merged yet: refused with a message).
+
+use super::{read_json, EvalError};
+use crate::geo::{self, MountConfig, UavPose};
+use crate::sim::geom::Shape;
+use crate::sim::scene::{load_world, World};
+use crate::stereo::StereoRig;
+use crate::telemetry::{tlog, Store, StoreConfig};
+use crate::vegetation::{
+    ClearanceSeverity, ClearanceTable, FrameInput, GroundFrame, GroundSource, SpanCurve, TreeBox,
+    TreeBoxSource, VegetationConfig, VegetationError, VegetationStage,
+};
+use nalgebra::{Matrix3, Point2, Point3, Vector3};
+use opencv::core::Mat;
+use opencv::imgcodecs;
+use opencv::prelude::*;
+use serde::Serialize;
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TreeBoxMode {
+    Truth,
+    Cnn,
+}
+
+impl TreeBoxMode {
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "truth" => Some(Self::Truth),
+            "cnn" => Some(Self::Cnn),
+            _ => None,
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct ClearanceOptions {
+    pub tree_boxes: TreeBoxMode,
+    pub ground: GroundSource,
+    pub table: ClearanceTable,
+    /// Use the scene's own required clearance (truth `spans[].clearance.required_m`) as MVCD + margin, so
+    /// violations mean the same thing on both sides.
+    pub margin_from_truth: bool,
+    /// The scene file, when the manifest's path does not resolve from the working directory.
+    pub scene: Option<PathBuf>,
+    /// Height of the UAV origin above the ground when landed (the sim's is 0.3 m).
+    pub home_agl_m: f64,
+    pub max_range_m: f64,
+}
+
+impl Default for ClearanceOptions {
+    fn default() -> Self {
+        Self {
+            tree_boxes: TreeBoxMode::Truth,
+            ground: GroundSource::Stereo,
+            table: ClearanceTable::default_fac003(),
+            margin_from_truth: true,
+            scene: None,
+            home_agl_m: 0.3,
+            max_range_m: 120.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct TreeScore {
+    pub truth_id: usize,
+    pub estimate: Option<usize>,
+    pub sightings: usize,
+    pub height_true_m: f64,
+    pub height_m: Option<f64>,
+    pub height_err_m: Option<f64>,
+    /// With the home-plane ground instead.
+    pub height_home_plane_err_m: Option<f64>,
+    pub top_z_err_m: Option<f64>,
+    pub ground_err_m: Option<f64>,
+    pub distance_m: Option<f64>,
+    pub severity: Option<ClearanceSeverity>,
+    pub violating_true: bool,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ConductorScore {
+    pub span: usize,
+    pub phase: usize,
+    pub track: usize,
+    pub points: usize,
+    pub frames: usize,
+    pub lowest_observed: bool,
+    pub height_true_m: f64,
+    pub height_m: f64,
+    pub height_err_m: f64,
+    pub height_home_plane_err_m: f64,
+    pub lowest_alt_err_m: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct SpanClearanceScore {
+    pub span: usize,
+    pub tree: usize,
+    pub min_distance_true_m: f64,
+    pub distance_m: Option<f64>,
+    pub err_m: Option<f64>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ClearanceEval {
+    pub tree_boxes: String,
+    pub tree_boxes_oracle: bool,
+    pub ground: GroundSource,
+    pub frames: usize,
+    pub frames_without_pose: usize,
+    /// Trees measured (matched to a true tree).
+    pub trees: usize,
+    pub trees_true: usize,
+    pub tree_height_rmse_m: f64,
+    pub tree_height_rmse_home_plane_m: f64,
+    pub tree_top_z_rmse_m: f64,
+    pub ground_rmse_m: f64,
+    /// Lowest points inside the observed stretch, matched to a true conductor.
+    pub conductors: usize,
+    pub conductor_tracks: usize,
+    pub conductor_height_rmse_m: f64,
+    pub conductor_height_rmse_home_plane_m: f64,
+    pub clearance_rmse_m: f64,
+    pub violations_true: usize,
+    pub violations_found: usize,
+    pub violations_missed: usize,
+    pub false_alarms: usize,
+    pub mvcd_m: f64,
+    pub required_m: f64,
+    pub ms_per_frame: f64,
+    pub per_tree: Vec<TreeScore>,
+    pub per_conductor: Vec<ConductorScore>,
+    pub per_span: Vec<SpanClearanceScore>,
+}
+
+fn num(v: &serde_json::Value, k: &str) -> Option<f64> {
+    v.get(k)?.as_f64()
+}
+
+fn geodetic(v: &serde_json::Value) -> Option<geo::Geodetic> {
+    Some(geo::Geodetic::new(
+        num(v, "lat_deg")?,
+        num(v, "lon_deg")?,
+        num(v, "alt_m")?,
+    ))
+}
+
+/// Surface samples of a tree's solids (world ENU), for its oracle box.
+fn tree_samples(world: &World, i: usize) -> Vec<Point3<f64>> {
+    let t = &world.trees[i];
+    let mut pts = vec![t.base];
+    let ring = |c: Point3<f64>, ax: Vector3<f64>, r: f64, out: &mut Vec<Point3<f64>>| {
+        let a = if ax.x.abs() < 0.9 {
+            Vector3::x()
+        } else {
+            Vector3::y()
+        };
+        let e1 = ax.cross(&a).normalize();
+        let e2 = ax.cross(&e1);
+        for k in 0..32 {
+            let th = k as f64 * std::f64::consts::TAU / 32.0;
+            out.push(c + r * (th.cos() * e1 + th.sin() * e2));
+        }
+    };
+    for s in &t.crown {
+        match *s {
+            Shape::Spheroid {
+                c,
+                axis,
+                r_eq,
+                r_pol,
+            } => {
+                for k in 0..=16 {
+                    let ph = k as f64 * std::f64::consts::PI / 16.0;
+                    ring(
+                        c + axis * (r_pol * ph.cos()),
+                        axis,
+                        r_eq * ph.sin(),
+                        &mut pts,
+                    );
+                }
+            }
+            Shape::Cone {
+                apex,
+                height,
+                r_base,
+            } => {
+                pts.push(apex);
+                ring(apex - Vector3::z() * height, Vector3::z(), r_base, &mut pts);
+            }
+            Shape::Cylinder { a, b, r } => {
+                let ax = (b - a).normalize();
+                ring(a, ax, r, &mut pts);
+                ring(b, ax, r, &mut pts);
+            }
+        }
+    }
+    pts
+}
+
+/// Oracle boxes precomputed per frame index.
+struct TruthBoxes {
+    per_frame: HashMap<u64, Vec<TreeBox>>,
+}
+
+impl TreeBoxSource for TruthBoxes {
+    fn boxes(&mut self, index: u64, _: u64, _: &Mat) -> Result<Vec<TreeBox>, VegetationError> {
+        Ok(self.per_frame.get(&index).cloned().unwrap_or_default())
+    }
+    fn label(&self) -> String {
+        "truth (oracle: projected scene solids)".into()
+    }
+    fn is_oracle(&self) -> bool {
+        true
+    }
+}
+
+fn truth_boxes(
+    world: &World,
+    rig: &StereoRig,
+    frame: &serde_json::Value,
+    max_range_m: f64,
+) -> Vec<TreeBox> {
+    let cam = &frame["left_camera"];
+    let (Some(c), Some(r)) = (
+        cam["position_enu"].as_array(),
+        cam["enu_from_camera"].as_array(),
+    ) else {
+        return Vec::new();
+    };
+    let c = Vector3::new(
+        c.first().and_then(|v| v.as_f64()).unwrap_or(0.0),
+        c.get(1).and_then(|v| v.as_f64()).unwrap_or(0.0),
+        c.get(2).and_then(|v| v.as_f64()).unwrap_or(0.0),
+    );
+    let mut m = Matrix3::zeros();
+    for i in 0..3 {
+        for j in 0..3 {
+            m[(i, j)] = r
+                .get(i)
+                .and_then(|row| row.get(j))
+                .and_then(|v| v.as_f64())
+                .unwrap_or(0.0);
+        }
+    }
+    let cam_from_enu = m.transpose();
+    let (w, h) = (rig.image_width as f64, rig.image_height as f64);
+    let mut out = Vec::new();
+    for i in 0..world.trees.len() {
+        let top = world.tree_top(i);
+        if (top.coords - c).norm() > max_range_m {
+            continue;
+        }
+        let mut b = [f64::MAX, f64::MAX, f64::MIN, f64::MIN];
+        let mut ok = true;
+        for p in tree_samples(world, i) {
+            let pc = cam_from_enu * (p.coords - c);
+            if pc.z < 0.5 {
+                ok = false;
+                break;
+            }
+            let Some(px) = rig
+                .project_left(&Point3::from(pc))
+                .and_then(|q| rig.rectify_left_pixel(&Point2::new(q.x, q.y)))
+            else {
+                ok = false;
+                break;
+            };
+            b = [
+                b[0].min(px.x),
+                b[1].min(px.y),
+                b[2].max(px.x),
+                b[3].max(px.y),
+            ];
+        }
+        if !ok {
+            continue;
+        }
+        let area = (b[2] - b[0]).max(0.0) * (b[3] - b[1]).max(0.0);
+        let cb = [
+            b[0].max(0.0),
+            b[1].max(0.0),
+            b[2].min(w - 1.0),
+            b[3].min(h - 1.0),
+        ];
+        let carea = (cb[2] - cb[0]).max(0.0) * (cb[3] - cb[1]).max(0.0);
+        // Mostly inside the image: a CNN sees such trees; slivers at the border are left out.
+        if area <= 0.0 || carea < 0.5 * area {
+            continue;
+        }
+        out.push(TreeBox {
+            rect_px: cb,
+            score: 1.0,
+            truth_id: Some(world.trees[i].id),
+        });
+    }
+    out
+}
+
+fn rmse(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt()
+}
+
+/// Run the vegetation stage on a recorded simulator flight and score it.
+pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, EvalError> {
+    let truth_path = dir.join("ground_truth.json");
+    let truth = read_json(&truth_path)?;
+    let manifest = read_json(&dir.join("manifest.json"))?;
+    let bad = |reason: String| EvalError::Flight {
+        path: truth_path.clone(),
+        reason,
+    };
+    if opt.tree_boxes == TreeBoxMode::Cnn {
+        return Err(EvalError::Flight {
+            path: dir.to_path_buf(),
+            reason: "--tree-boxes cnn: the CNN tree detector (issue 9, branch `trees`) is not merged into \
+                     this build yet; use --tree-boxes truth (oracle boxes) for now"
+                .into(),
+        });
+    }
+    let rig = StereoRig::load(&dir.join(truth["rig"]["file"].as_str().unwrap_or("rig.yml")))?;
+    let gimbal_down_m = num(&truth["rig"], "gimbal_down_m").unwrap_or(0.0);
+    let mount = MountConfig {
+        gimbal_in_body_m: Vector3::new(0.0, 0.0, gimbal_down_m),
+        cam_in_gimbal_m: Vector3::new(0.0, -0.5 * rig.baseline_m(), 0.0),
+        ..MountConfig::default()
+    };
+
+    // The scene (tree solids for the oracle boxes, line voltage).
+    let scene_path = match &opt.scene {
+        Some(p) => p.clone(),
+        None => PathBuf::from(manifest["scene_file"].as_str().unwrap_or("")),
+    };
+    let (world, _) = load_world(&scene_path).map_err(|e| EvalError::Flight {
+        path: scene_path.clone(),
+        reason: format!(
+            "cannot load the flight's scene ({e}); run from the repository root or give --scene FILE"
+        ),
+    })?;
+    let t_trees = truth["trees"]
+        .as_array()
+        .ok_or_else(|| bad("no trees[]".into()))?;
+    if t_trees.len() != world.trees.len()
+        || t_trees.iter().enumerate().any(|(i, t)| {
+            let top = world.tree_top(i);
+            let te = &t["top_enu"];
+            (0..3).any(|k| (te[k].as_f64().unwrap_or(f64::NAN) - top[k]).abs() > 0.05)
+        })
+    {
+        return Err(EvalError::Flight {
+            path: scene_path,
+            reason:
+                "its trees differ from the recording's ground_truth.json (scene edited since?); \
+                     give the scene the flight was recorded with (--scene)"
+                    .into(),
+        });
+    }
+
+    // Telemetry.
+    let (records, _) = tlog::read_tlog(&dir.join("flight.tlog"))?;
+    let mut store = Store::new(StoreConfig::default());
+    for rec in &records {
+        store.ingest(rec.t_us, &rec.frame);
+    }
+    let frames = truth["frames"]
+        .as_array()
+        .ok_or_else(|| bad("no frames[]".into()))?;
+    let first_t = frames
+        .first()
+        .and_then(|f| f["t_us"].as_u64())
+        .ok_or_else(|| bad("no frames".into()))?;
+    let home_pos = store.snapshot(first_t).position.ok_or_else(|| {
+        bad("no GLOBAL_POSITION_INT at the first frame: cannot anchor the ground frame".into())
+    })?;
+    let origin = geo::Geodetic::new(
+        home_pos.lat_deg,
+        home_pos.lon_deg,
+        home_pos.alt_m - home_pos.rel_alt_m - opt.home_agl_m,
+    );
+    let gframe = GroundFrame::new(origin);
+
+    // Clearance requirement: the table's MVCD; the margin from the scene when asked.
+    let voltage = world.cfg.line.voltage_kv;
+    let mut table = opt.table.clone();
+    let req0 = table
+        .requirement(voltage, origin.alt_m)
+        .map_err(|e| bad(format!("{e}")))?;
+    let t_spans = truth["spans"]
+        .as_array()
+        .ok_or_else(|| bad("no spans[]".into()))?;
+    if opt.margin_from_truth {
+        if let Some(r) = t_spans
+            .first()
+            .and_then(|s| num(&s["clearance"], "required_m"))
+        {
+            table.utility_margin_m = (r - req0.mvcd_m).max(0.0);
+        }
+    }
+    let mut cfg = VegetationConfig::new(voltage, table);
+    cfg.ground_source = opt.ground;
+    cfg.max_range_m = opt.max_range_m;
+    cfg.line_altitude_m = Some(origin.alt_m);
+
+    let mut per_frame = HashMap::new();
+    for f in frames {
+        let idx = f["index"].as_u64().unwrap_or(0);
+        per_frame.insert(idx, truth_boxes(&world, &rig, f, opt.max_range_m));
+    }
+    let boxes = TruthBoxes { per_frame };
+    let label = boxes.label();
+    let oracle = boxes.is_oracle();
+    let mut stage = VegetationStage::new(rig.clone(), mount, gframe, cfg, Box::new(boxes))
+        .map_err(|e| bad(format!("{e}")))?;
+    let rectifier = rig.rectifier()?;
+
+    let (mut n_frames, mut no_pose, mut ms) = (0usize, 0usize, 0.0);
+    let mut last = None;
+    for f in frames {
+        let t_us = f["t_us"]
+            .as_u64()
+            .ok_or_else(|| bad("frame without t_us".into()))?;
+        let idx = f["index"].as_u64().unwrap_or(0);
+        let pose: UavPose = match store.pose_at_host_us(t_us, 0.0) {
+            Ok(p) => p,
+            Err(e) => {
+                tracing::warn!(frame = idx, "no pose: {e}");
+                no_pose += 1;
+                continue;
+            }
+        };
+        let read = |k: &str| -> Result<Mat, EvalError> {
+            let p = dir.join(f[k].as_str().unwrap_or(""));
+            let m = imgcodecs::imread(&p, imgcodecs::IMREAD_COLOR)?;
+            if m.empty() {
+                return Err(EvalError::Flight {
+                    path: p,
+                    reason: "image missing or unreadable".into(),
+                });
+            }
+            Ok(m)
+        };
+        let (l, r) = rectifier.rectify_pair(&read("left")?, &read("right")?)?;
+        let g = stage
+            .ground_from_pose(&pose)
+            .map_err(|e| bad(format!("frame {idx}: {e}")))?;
+        let out = stage
+            .process(&FrameInput {
+                index: idx,
+                t_us,
+                left_rect: &l,
+                right_rect: &r,
+                ground_from_rect: g,
+            })
+            .map_err(|e| bad(format!("frame {idx}: {e}")))?;
+        tracing::debug!(
+            frame = idx,
+            left = out.conductors_left,
+            right = out.conductors_right,
+            matched = out.conductors_matched,
+            boxes = out.tree_boxes,
+            trees = out.trees_seen.len(),
+            ms = out.ms,
+            "vegetation frame"
+        );
+        ms += out.ms;
+        n_frames += 1;
+        last = Some(out);
+    }
+    let last = last.ok_or_else(|| bad("no frame could be processed".into()))?;
+    let req = *stage.requirement();
+
+    // Trees: match estimates to true trees by the horizontal position of the top (≤ 3 m, nearest).
+    let violating: BTreeSet<usize> = t_spans
+        .iter()
+        .flat_map(|s| {
+            s["clearance"]["violating_trees"]
+                .as_array()
+                .map(|a| {
+                    a.iter()
+                        .filter_map(|v| v.as_u64())
+                        .map(|v| v as usize)
+                        .collect::<Vec<_>>()
+                })
+                .unwrap_or_default()
+        })
+        .collect();
+    let gm = stage.ground_model();
+    let mut per_tree = Vec::new();
+    let mut used: BTreeMap<usize, usize> = BTreeMap::new();
+    for (ti, t) in t_trees.iter().enumerate() {
+        let top = geodetic(&t["top"]).ok_or_else(|| bad(format!("tree {ti} without top")))?;
+        let top_enu = gframe.enu_from_geodetic(&top);
+        let ground_alt = num(t, "ground_alt_m").unwrap_or(f64::NAN);
+        let ground_z = gframe
+            .enu_from_geodetic(&geo::Geodetic::new(top.lat_deg, top.lon_deg, ground_alt))
+            .z;
+        let h_true = num(t, "height_m").unwrap_or(f64::NAN);
+        let est = last
+            .trees
+            .iter()
+            .map(|e| {
+                (
+                    e,
+                    (e.top_enu[0] - top_enu.x).hypot(e.top_enu[1] - top_enu.y),
+                )
+            })
+            .filter(|(_, d)| *d <= 3.0)
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|(e, _)| e.clone());
+        let mut s = TreeScore {
+            truth_id: ti,
+            estimate: None,
+            sightings: 0,
+            height_true_m: h_true,
+            height_m: None,
+            height_err_m: None,
+            height_home_plane_err_m: None,
+            top_z_err_m: None,
+            ground_err_m: None,
+            distance_m: None,
+            severity: None,
+            violating_true: violating.contains(&ti),
+        };
+        if let Some(e) = est {
+            if used.insert(e.id, ti).is_none() {
+                s.estimate = Some(e.id);
+                s.sightings = e.sightings;
+                s.height_m = Some(e.height_m);
+                s.height_err_m = Some(e.height_m - h_true);
+                let (gh, _) = gm.height(GroundSource::HomePlane, e.top_enu[0], e.top_enu[1]);
+                s.height_home_plane_err_m = Some(e.top_enu[2] - gh - h_true);
+                s.top_z_err_m = Some(e.top_enu[2] - top_enu.z);
+                s.ground_err_m = Some(e.ground_z_m - ground_z);
+                if let Some(c) = last.clearances.iter().find(|c| c.tree == e.id) {
+                    s.distance_m = Some(c.distance_m);
+                    s.severity = Some(c.severity);
+                }
+            }
+        }
+        per_tree.push(s);
+    }
+    let measured: Vec<&TreeScore> = per_tree.iter().filter(|s| s.estimate.is_some()).collect();
+    let col = |f: &dyn Fn(&TreeScore) -> Option<f64>| -> Vec<f64> {
+        measured.iter().filter_map(|s| f(s)).collect()
+    };
+    let found: BTreeSet<usize> = per_tree
+        .iter()
+        .filter(|s| s.severity == Some(ClearanceSeverity::Violation))
+        .map(|s| s.truth_id)
+        .collect();
+    // A violation on an estimate that matches no true tree is a false alarm too.
+    let unmatched_violations = last
+        .clearances
+        .iter()
+        .filter(|c| c.severity == ClearanceSeverity::Violation && !used.contains_key(&c.tree))
+        .count();
+
+    // Conductors: each fitted curve against the true lowest point of each (span, phase).
+    let curves: Vec<SpanCurve> = last.spans.clone();
+    let mut per_conductor: Vec<ConductorScore> = Vec::new();
+    for (si, s) in t_spans.iter().enumerate() {
+        for c in s["conductors"].as_array().into_iter().flatten() {
+            let Some(p) = geodetic(&c["point"]) else {
+                continue;
+            };
+            let phase = c["phase"].as_u64().unwrap_or(0) as usize;
+            let lp = gframe.enu_from_geodetic(&p);
+            let h_true = num(c, "height_above_ground_m").unwrap_or(f64::NAN);
+            // The curve through this lowest point (within 1.5 m there) with the most support.
+            let best = curves
+                .iter()
+                .filter(|cv| {
+                    let (s_t, lat) = cv.coords_of(&lp);
+                    (lat - cv.lateral_m).abs() < 1.5
+                        && s_t >= cv.s_min - 30.0
+                        && s_t <= cv.s_max + 30.0
+                        && (cv.point_at(s_t).z - lp.z).abs() < 1.5
+                })
+                .max_by_key(|cv| cv.points);
+            if let Some(cv) = best {
+                let low = Point3::from(cv.lowest_enu);
+                let (gz, _) = gm.height(opt.ground, low.x, low.y);
+                let (gh, _) = gm.height(GroundSource::HomePlane, low.x, low.y);
+                per_conductor.push(ConductorScore {
+                    span: si,
+                    phase,
+                    track: cv.track,
+                    points: cv.points,
+                    frames: cv.frames,
+                    lowest_observed: cv.lowest_observed,
+                    height_true_m: h_true,
+                    height_m: low.z - gz,
+                    height_err_m: low.z - gz - h_true,
+                    height_home_plane_err_m: low.z - gh - h_true,
+                    lowest_alt_err_m: low.z - lp.z,
+                });
+            }
+        }
+    }
+    let observed: Vec<&ConductorScore> =
+        per_conductor.iter().filter(|c| c.lowest_observed).collect();
+
+    // Clearance per span: the span's closest true tree, if we measured it.
+    let mut per_span = Vec::new();
+    for (si, s) in t_spans.iter().enumerate() {
+        let cl = &s["clearance"];
+        let (Some(tree), Some(d_true)) = (cl["tree"].as_u64(), num(cl, "min_distance_m")) else {
+            continue;
+        };
+        let d = per_tree.get(tree as usize).and_then(|t| t.distance_m);
+        per_span.push(SpanClearanceScore {
+            span: si,
+            tree: tree as usize,
+            min_distance_true_m: d_true,
+            distance_m: d,
+            err_m: d.map(|d| d - d_true),
+        });
+    }
+    let cl_err: Vec<f64> = per_span.iter().filter_map(|s| s.err_m).collect();
+
+    Ok(ClearanceEval {
+        tree_boxes: label,
+        tree_boxes_oracle: oracle,
+        ground: opt.ground,
+        frames: n_frames,
+        frames_without_pose: no_pose,
+        trees: measured.len(),
+        trees_true: per_tree.len(),
+        tree_height_rmse_m: rmse(&col(&|s| s.height_err_m)),
+        tree_height_rmse_home_plane_m: rmse(&col(&|s| s.height_home_plane_err_m)),
+        tree_top_z_rmse_m: rmse(&col(&|s| s.top_z_err_m)),
+        ground_rmse_m: rmse(&col(&|s| s.ground_err_m)),
+        conductors: observed.len(),
+        conductor_tracks: curves.len(),
+        conductor_height_rmse_m: rmse(&observed.iter().map(|c| c.height_err_m).collect::<Vec<_>>()),
+        conductor_height_rmse_home_plane_m: rmse(
+            &observed
+                .iter()
+                .map(|c| c.height_home_plane_err_m)
+                .collect::<Vec<_>>(),
+        ),
+        clearance_rmse_m: rmse(&cl_err),
+        violations_true: violating.len(),
+        violations_found: found.intersection(&violating).count(),
+        violations_missed: violating.difference(&found).count(),
+        false_alarms: found.difference(&violating).count() + unmatched_violations,
+        mvcd_m: req.mvcd_m,
+        required_m: req.required_m,
+        ms_per_frame: ms / n_frames.max(1) as f64,
+        per_tree,
+        per_conductor,
+        per_span,
+    })
+}

@@ -1,0 +1,585 @@
+//! Conductors in 3-D from one rectified pair: the paper's epipolar-line intersection matching.
+//!
+//! 1. `lines::LineDetector` finds conductors (straight Hough groups) in each rectified image.
+//! 2. Each is refined to its wire centreline: samples every `sample_step_px` along the line, the peak of a
+//!    thin-ridge response (max of top-hat and black-hat) across it with a sub-pixel parabola, and a robust
+//!    quadratic of the normal offset along the line — the 2-D curve (a catenary's slight bend included).
+//!    Two boundary lines of one wide wire refine onto the same centreline and are merged.
+//! 3. Matching: a point on a left curve defines its epipolar line (the same row in the rectified right
+//!    image); its partner is where that row crosses the same conductor's right curve. Which right curve is
+//!    "the same conductor" is decided per pair of curves by slope (|Δθ|), the share of rows whose crossing
+//!    gives a disparity inside the working range, and disparity consistency (an affine d(y) along the curve,
+//!    as for any 3-D line or plane curve), then jointly by the left-to-right order of the conductors, which
+//!    a monotone assignment (dynamic programming) preserves.
+//! 4. Every matched point is triangulated (`StereoRig::disparity_to_point_rect`).
+//!
+//! Conductors within `min_row_angle_deg` of the image rows are skipped: their epipolar crossings are
+//! ill-conditioned (a 0.2 px error across the wire becomes 0.2 / tan θ px of disparity).
+
+use super::VegetationError;
+use crate::lines::{Conductor, LineDetector};
+use crate::stereo::StereoRig;
+use nalgebra::{Matrix3, Point3, Vector3};
+use opencv::core::{self as cv, Mat, Size};
+use opencv::imgproc;
+use opencv::prelude::*;
+
+#[derive(Debug, Clone, Copy)]
+pub struct ConductorConfig {
+    pub sample_step_px: f64,
+    /// Half-width of the perpendicular search for the wire centre (px).
+    pub search_half_px: i32,
+    /// Structuring element of the ridge response (px, odd).
+    pub ridge_kernel_px: i32,
+    /// A centre sample must respond above median + k · robust σ of the response image.
+    pub ridge_k_sigma: f64,
+    /// Inlier residual of the 2-D curve fit (px).
+    pub fit_residual_px: f64,
+    pub min_points: usize,
+    /// Conductors closer to horizontal than this in the image are not matched (degenerate epipolar crossing).
+    pub min_row_angle_deg: f64,
+    /// Largest slope difference between left and right images of one conductor.
+    pub max_dtheta_deg: f64,
+    /// Largest deviation from an affine d(y) for a matched point (px).
+    pub disparity_residual_px: f64,
+    /// Share of a left curve's points that must find a valid crossing.
+    pub min_match_share: f64,
+    /// Per-point disparity 1-σ used for the 3-D covariance (px).
+    pub sigma_disparity_px: f64,
+}
+
+impl Default for ConductorConfig {
+    fn default() -> Self {
+        Self {
+            sample_step_px: 3.0,
+            search_half_px: 4,
+            ridge_kernel_px: 7,
+            ridge_k_sigma: 3.0,
+            fit_residual_px: 0.8,
+            min_points: 10,
+            min_row_angle_deg: 8.0,
+            max_dtheta_deg: 4.0,
+            disparity_residual_px: 0.6,
+            min_match_share: 0.5,
+            sigma_disparity_px: 0.25,
+        }
+    }
+}
+
+/// A refined conductor centreline in one rectified image: `p(t) = origin + t·dir + (c0 + c1 t + c2 t²)·normal`.
+#[derive(Debug, Clone)]
+pub struct Curve2d {
+    pub origin: [f64; 2],
+    pub dir: [f64; 2],
+    pub normal: [f64; 2],
+    pub coeffs: [f64; 3],
+    pub t_min: f64,
+    pub t_max: f64,
+    /// Inlier centre samples (px).
+    pub points: Vec<[f64; 2]>,
+    pub rms_px: f64,
+    /// Image angle of the direction, [0, π).
+    pub angle_rad: f64,
+}
+
+impl Curve2d {
+    pub fn at(&self, t: f64) -> [f64; 2] {
+        let o = self.coeffs[0] + self.coeffs[1] * t + self.coeffs[2] * t * t;
+        [
+            self.origin[0] + t * self.dir[0] + o * self.normal[0],
+            self.origin[1] + t * self.dir[1] + o * self.normal[1],
+        ]
+    }
+
+    /// x where the curve crosses row `y` inside its extent (± `slack` along the curve), if it does.
+    pub fn x_at_row(&self, y: f64, slack: f64) -> Option<f64> {
+        let (lo, hi) = (self.t_min - slack, self.t_max + slack);
+        let f = |t: f64| self.at(t)[1] - y;
+        let (mut a, mut b) = (lo, hi);
+        let (mut fa, fb) = (f(a), f(b));
+        if fa * fb > 0.0 {
+            return None;
+        }
+        // The curve is monotone in y over its extent for anything steeper than a few degrees: bisection.
+        for _ in 0..50 {
+            let m = 0.5 * (a + b);
+            let fm = f(m);
+            if fa * fm <= 0.0 {
+                b = m;
+            } else {
+                a = m;
+                fa = fm;
+            }
+            if b - a < 1e-4 {
+                break;
+            }
+        }
+        Some(self.at(0.5 * (a + b))[0])
+    }
+
+    /// x of the curve's straight chord at row `y` (extrapolated): for ordering conductors.
+    fn chord_x_at_row(&self, y: f64) -> f64 {
+        let p0 = self.at(self.t_min);
+        let p1 = self.at(self.t_max);
+        if (p1[1] - p0[1]).abs() < 1e-9 {
+            return 0.5 * (p0[0] + p1[0]);
+        }
+        p0[0] + (y - p0[1]) * (p1[0] - p0[0]) / (p1[1] - p0[1])
+    }
+}
+
+/// A conductor seen in both images, triangulated.
+#[derive(Debug, Clone)]
+pub struct Conductor3d {
+    /// Index into this frame's left / right curves.
+    pub left: usize,
+    pub right: usize,
+    /// Matched left pixels and disparities.
+    pub pixels: Vec<[f64; 3]>,
+    pub points_in_rect: Vec<Point3<f64>>,
+    /// Per-point covariance in the rectified frame (m²), from the disparity and pixel σ.
+    pub cov_rect: Vec<Matrix3<f64>>,
+    pub disparity_rms_px: f64,
+}
+
+/// What one pair gave.
+#[derive(Debug, Clone, Default)]
+pub struct PairConductors {
+    pub left_curves: Vec<Curve2d>,
+    pub right_curves: Vec<Curve2d>,
+    pub matched: Vec<Conductor3d>,
+}
+
+fn to_gray(img: &Mat) -> Result<Mat, VegetationError> {
+    let mut g = Mat::default();
+    match img.channels() {
+        1 => img.convert_to(&mut g, cv::CV_8U, 1.0, 0.0)?,
+        3 => imgproc::cvt_color_def(img, &mut g, imgproc::COLOR_BGR2GRAY)?,
+        c => {
+            return Err(VegetationError::Input(format!(
+                "image with {c} channels (need grey or BGR)"
+            )))
+        }
+    }
+    Ok(g)
+}
+
+/// Thin-ridge response (CV_32F) and its detection threshold.
+fn ridge_response(gray: &Mat, k: i32, k_sigma: f64) -> Result<(Mat, f64), VegetationError> {
+    let mut blur = Mat::default();
+    imgproc::gaussian_blur_def(gray, &mut blur, Size::new(3, 3), 0.8)?;
+    let kernel = imgproc::get_structuring_element_def(imgproc::MORPH_ELLIPSE, Size::new(k, k))?;
+    let (mut bh, mut th, mut r) = (Mat::default(), Mat::default(), Mat::default());
+    imgproc::morphology_ex_def(&blur, &mut bh, imgproc::MORPH_BLACKHAT, &kernel)?;
+    imgproc::morphology_ex_def(&blur, &mut th, imgproc::MORPH_TOPHAT, &kernel)?;
+    cv::max(&bh, &th, &mut r)?;
+    let mut hist = [0u64; 256];
+    let data = r.data_bytes()?;
+    for &v in data {
+        hist[v as usize] += 1;
+    }
+    let n = data.len().max(1) as f64;
+    let q = |h: &[u64; 256], f: f64| {
+        let mut acc = 0u64;
+        for (i, c) in h.iter().enumerate() {
+            acc += c;
+            if acc as f64 >= f * n {
+                return i as f64;
+            }
+        }
+        255.0
+    };
+    let med = q(&hist, 0.5);
+    let mut dev = [0u64; 256];
+    for (i, c) in hist.iter().enumerate() {
+        dev[(i as f64 - med).abs() as usize] += c;
+    }
+    let mad = q(&dev, 0.5).max(1.0);
+    let mut rf = Mat::default();
+    r.convert_to(&mut rf, cv::CV_32F, 1.0, 0.0)?;
+    Ok((rf, med + k_sigma * 1.4826 * mad))
+}
+
+fn bilinear(m: &Mat, x: f64, y: f64) -> Option<f64> {
+    let (w, h) = (m.cols(), m.rows());
+    if x < 0.0 || y < 0.0 || x > (w - 1) as f64 || y > (h - 1) as f64 {
+        return None;
+    }
+    let (x0, y0) = (x.floor() as i32, y.floor() as i32);
+    let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+    let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+    let g = |xx: i32, yy: i32| m.at_2d::<f32>(yy, xx).map(|v| *v as f64).ok();
+    Some(
+        (1.0 - fy) * ((1.0 - fx) * g(x0, y0)? + fx * g(x1, y0)?)
+            + fy * ((1.0 - fx) * g(x0, y1)? + fx * g(x1, y1)?),
+    )
+}
+
+/// Least-squares quadratic `o(t) = c0 + c1 t + c2 t²` with t scaled for conditioning.
+fn fit_quadratic(ts: &[f64], os: &[f64]) -> Option<[f64; 3]> {
+    if ts.len() < 3 {
+        return None;
+    }
+    let s = ts.iter().fold(1.0f64, |a, t| a.max(t.abs()));
+    let mut ata = Matrix3::<f64>::zeros();
+    let mut atb = Vector3::<f64>::zeros();
+    for (t, o) in ts.iter().zip(os) {
+        let u = t / s;
+        let row = Vector3::new(1.0, u, u * u);
+        ata += row * row.transpose();
+        atb += row * *o;
+    }
+    let c = ata.lu().solve(&atb)?;
+    Some([c[0], c[1] / s, c[2] / (s * s)])
+}
+
+/// Refine a detected straight conductor onto the wire centreline.
+pub fn refine_curve(
+    resp: &Mat,
+    thresh: f64,
+    c: &Conductor,
+    cfg: &ConductorConfig,
+) -> Option<Curve2d> {
+    let (ct, st) = (c.theta_rad.cos(), c.theta_rad.sin());
+    let normal = [ct, st];
+    let mut dir = [-st, ct];
+    let [e0, e1] = c.endpoints;
+    // Orient the direction from endpoint 0 to 1 and start at endpoint 0's foot on the line.
+    let de = [e1[0] - e0[0], e1[1] - e0[1]];
+    if de[0] * dir[0] + de[1] * dir[1] < 0.0 {
+        dir = [-dir[0], -dir[1]];
+    }
+    let off0 = e0[0] * ct + e0[1] * st - c.rho_px;
+    let origin = [e0[0] - off0 * ct, e0[1] - off0 * st];
+    let len = de[0] * dir[0] + de[1] * dir[1];
+    if len < cfg.sample_step_px * cfg.min_points as f64 {
+        return None;
+    }
+    let r = cfg.search_half_px;
+    let (mut ts, mut os) = (Vec::new(), Vec::new());
+    let mut t = 0.0;
+    while t <= len {
+        let base = [origin[0] + t * dir[0], origin[1] + t * dir[1]];
+        let vals: Vec<Option<f64>> = (-r - 1..=r + 1)
+            .map(|k| bilinear(resp, base[0] + k as f64 * ct, base[1] + k as f64 * st))
+            .collect();
+        if vals.iter().all(|v| v.is_some()) {
+            let v: Vec<f64> = vals.into_iter().flatten().collect();
+            // Peak among the inner offsets (the outer two only serve the parabola).
+            let (mut bi, mut bv) = (1usize, f64::MIN);
+            for (i, &x) in v.iter().enumerate().take(v.len() - 1).skip(1) {
+                if x > bv {
+                    bv = x;
+                    bi = i;
+                }
+            }
+            if bv > thresh && bi > 1 && bi < v.len() - 2 {
+                let (a, b, cc) = (v[bi - 1], v[bi], v[bi + 1]);
+                let den = a - 2.0 * b + cc;
+                let sub = if den.abs() > 1e-9 {
+                    (0.5 * (a - cc) / den).clamp(-0.5, 0.5)
+                } else {
+                    0.0
+                };
+                ts.push(t);
+                os.push((bi as f64 - (r + 1) as f64) + sub);
+            }
+        }
+        t += cfg.sample_step_px;
+    }
+    // Robust fit: refit on inliers twice.
+    let mut keep: Vec<bool> = vec![true; ts.len()];
+    let mut coeffs = [0.0; 3];
+    for round in 0..3 {
+        let (kt, ko): (Vec<f64>, Vec<f64>) = ts
+            .iter()
+            .zip(&os)
+            .zip(&keep)
+            .filter(|(_, k)| **k)
+            .map(|((t, o), _)| (*t, *o))
+            .unzip();
+        if kt.len() < cfg.min_points {
+            return None;
+        }
+        coeffs = fit_quadratic(&kt, &ko)?;
+        let tol = if round == 0 {
+            2.0 * cfg.fit_residual_px
+        } else {
+            cfg.fit_residual_px
+        };
+        for i in 0..ts.len() {
+            let e = os[i] - (coeffs[0] + coeffs[1] * ts[i] + coeffs[2] * ts[i] * ts[i]);
+            keep[i] = e.abs() <= tol;
+        }
+    }
+    let inl: Vec<usize> = (0..ts.len()).filter(|&i| keep[i]).collect();
+    if inl.len() < cfg.min_points {
+        return None;
+    }
+    let res2: f64 = inl
+        .iter()
+        .map(|&i| (os[i] - (coeffs[0] + coeffs[1] * ts[i] + coeffs[2] * ts[i] * ts[i])).powi(2))
+        .sum();
+    let mut curve = Curve2d {
+        origin,
+        dir,
+        normal,
+        coeffs,
+        t_min: ts[inl[0]],
+        t_max: ts[*inl.last()?],
+        points: Vec::new(),
+        rms_px: (res2 / inl.len() as f64).sqrt(),
+        angle_rad: dir[1].atan2(dir[0]).rem_euclid(std::f64::consts::PI),
+    };
+    curve.points = inl.iter().map(|&i| curve.at(ts[i])).collect();
+    Some(curve)
+}
+
+/// Detect and refine conductors in one rectified image; duplicates (both boundaries of one wire) merged.
+pub fn curves_in_image(
+    img: &Mat,
+    detector: &LineDetector,
+    cfg: &ConductorConfig,
+) -> Result<Vec<Curve2d>, VegetationError> {
+    let gray = to_gray(img)?;
+    let det = detector.detect(&gray)?;
+    let (resp, thresh) = ridge_response(&gray, cfg.ridge_kernel_px, cfg.ridge_k_sigma)?;
+    let mut curves: Vec<Curve2d> = det
+        .conductors
+        .iter()
+        .filter_map(|c| refine_curve(&resp, thresh, c, cfg))
+        .collect();
+    curves.sort_by(|a, b| b.points.len().cmp(&a.points.len()));
+    let mut out: Vec<Curve2d> = Vec::new();
+    for c in curves {
+        let dup = out.iter().any(|o| {
+            // Same wire if most of c's points lie within 1.5 px of o's curve.
+            let near = c
+                .points
+                .iter()
+                .filter(|p| {
+                    let d = [p[0] - o.origin[0], p[1] - o.origin[1]];
+                    let t = d[0] * o.dir[0] + d[1] * o.dir[1];
+                    let q = o.at(t);
+                    (p[0] - q[0]).hypot(p[1] - q[1]) < 1.5
+                        && t >= o.t_min - 10.0
+                        && t <= o.t_max + 10.0
+                })
+                .count();
+            near * 2 > c.points.len()
+        });
+        if !dup {
+            out.push(c);
+        }
+    }
+    Ok(out)
+}
+
+struct PairScore {
+    score: f64,
+    pixels: Vec<[f64; 3]>,
+    rms: f64,
+}
+
+fn score_pair(
+    l: &Curve2d,
+    r: &Curve2d,
+    d_range: (f64, f64),
+    cfg: &ConductorConfig,
+) -> Option<PairScore> {
+    let dth = (l.angle_rad - r.angle_rad).abs();
+    let dth = dth.min(std::f64::consts::PI - dth);
+    if dth > cfg.max_dtheta_deg.to_radians() {
+        return None;
+    }
+    let mut px: Vec<[f64; 3]> = Vec::new();
+    for p in &l.points {
+        if let Some(xr) = r.x_at_row(p[1], 2.0 * cfg.sample_step_px) {
+            let d = p[0] - xr;
+            if d >= d_range.0 && d <= d_range.1 {
+                px.push([p[0], p[1], d]);
+            }
+        }
+    }
+    if px.len() < cfg.min_points || (px.len() as f64) < cfg.min_match_share * l.points.len() as f64
+    {
+        return None;
+    }
+    // Affine d(y) along the conductor (robust: refit on inliers).
+    let mut keep = vec![true; px.len()];
+    let mut ab = (0.0, 0.0);
+    for _ in 0..3 {
+        let (mut n, mut sy, mut sd, mut syy, mut syd) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for (q, k) in px.iter().zip(&keep) {
+            if *k {
+                n += 1.0;
+                sy += q[1];
+                sd += q[2];
+                syy += q[1] * q[1];
+                syd += q[1] * q[2];
+            }
+        }
+        if n < cfg.min_points as f64 {
+            return None;
+        }
+        let den = n * syy - sy * sy;
+        let b = if den.abs() > 1e-9 {
+            (n * syd - sy * sd) / den
+        } else {
+            0.0
+        };
+        ab = ((sd - b * sy) / n, b);
+        for (q, k) in px.iter().zip(keep.iter_mut()) {
+            *k = (q[2] - (ab.0 + ab.1 * q[1])).abs() <= 2.5 * cfg.disparity_residual_px;
+        }
+    }
+    let inl: Vec<[f64; 3]> = px
+        .iter()
+        .zip(&keep)
+        .filter(|(q, _)| (q[2] - (ab.0 + ab.1 * q[1])).abs() <= cfg.disparity_residual_px)
+        .map(|(q, _)| *q)
+        .collect();
+    if inl.len() < cfg.min_points
+        || (inl.len() as f64) < cfg.min_match_share * l.points.len() as f64
+    {
+        return None;
+    }
+    let rms = (inl
+        .iter()
+        .map(|q| (q[2] - (ab.0 + ab.1 * q[1])).powi(2))
+        .sum::<f64>()
+        / inl.len() as f64)
+        .sqrt();
+    Some(PairScore {
+        score: inl.len() as f64 * (1.0 - 0.5 * rms / cfg.disparity_residual_px),
+        pixels: inl,
+        rms,
+    })
+}
+
+/// Monotone (order-preserving) assignment of sorted left to sorted right curves maximising the summed
+/// score: an alignment DP like an edit distance, where skipping a curve on either side costs nothing.
+fn monotone_assignment(scores: &[Vec<Option<f64>>]) -> Vec<(usize, usize)> {
+    let nl = scores.len();
+    let nr = scores.first().map_or(0, |r| r.len());
+    let mut best = vec![vec![0.0f64; nr + 1]; nl + 1];
+    for i in (0..nl).rev() {
+        for j in (0..nr).rev() {
+            let mut b = best[i + 1][j].max(best[i][j + 1]);
+            if let Some(s) = scores[i][j] {
+                b = b.max(s + best[i + 1][j + 1]);
+            }
+            best[i][j] = b;
+        }
+    }
+    let (mut i, mut j, mut out) = (0, 0, Vec::new());
+    while i < nl && j < nr {
+        if let Some(s) = scores[i][j] {
+            if (best[i][j] - (s + best[i + 1][j + 1])).abs() < 1e-9 {
+                out.push((i, j));
+                i += 1;
+                j += 1;
+                continue;
+            }
+        }
+        if (best[i][j] - best[i + 1][j]).abs() < 1e-9 {
+            i += 1;
+        } else {
+            j += 1;
+        }
+    }
+    out
+}
+
+/// Match refined curves of a rectified pair and triangulate: the epipolar-line intersection method.
+pub fn match_curves(
+    rig: &StereoRig,
+    left: Vec<Curve2d>,
+    right: Vec<Curve2d>,
+    d_range: (f64, f64),
+    cfg: &ConductorConfig,
+) -> PairConductors {
+    let min_sin = cfg.min_row_angle_deg.to_radians().sin();
+    let steep = |c: &Curve2d| c.angle_rad.sin().abs() >= min_sin;
+    let y_ref = 0.5 * rig.image_height as f64;
+    // Order both sides left to right along a common row.
+    let mut li: Vec<usize> = (0..left.len()).filter(|&i| steep(&left[i])).collect();
+    let mut ri: Vec<usize> = (0..right.len()).filter(|&i| steep(&right[i])).collect();
+    li.sort_by(|&a, &b| {
+        left[a]
+            .chord_x_at_row(y_ref)
+            .total_cmp(&left[b].chord_x_at_row(y_ref))
+    });
+    ri.sort_by(|&a, &b| {
+        right[a]
+            .chord_x_at_row(y_ref)
+            .total_cmp(&right[b].chord_x_at_row(y_ref))
+    });
+    let pair: Vec<Vec<Option<PairScore>>> = li
+        .iter()
+        .map(|&a| {
+            ri.iter()
+                .map(|&b| score_pair(&left[a], &right[b], d_range, cfg))
+                .collect()
+        })
+        .collect();
+    let scores: Vec<Vec<Option<f64>>> = pair
+        .iter()
+        .map(|row| row.iter().map(|p| p.as_ref().map(|p| p.score)).collect())
+        .collect();
+    let assign = monotone_assignment(&scores);
+    let mut pair = pair;
+    let mut matched = Vec::new();
+    for (i, j) in assign {
+        let Some(ps) = pair[i][j].take() else {
+            continue;
+        };
+        let mut pts = Vec::new();
+        let mut covs = Vec::new();
+        let mut pixels = Vec::new();
+        for q in &ps.pixels {
+            let Some(p) = rig.disparity_to_point_rect(q[0], q[1], q[2]) else {
+                continue;
+            };
+            // Depth error from the disparity σ, lateral from ~0.3 px: covariance along the viewing ray.
+            let z = p.z;
+            let sz = z * cfg.sigma_disparity_px / q[2].max(1e-6);
+            let sl = z * 0.3 / rig.focal_px();
+            let ray = p.coords.normalize();
+            let cov = ray * ray.transpose() * (sz * sz)
+                + (Matrix3::identity() - ray * ray.transpose()) * (sl * sl);
+            pts.push(p);
+            covs.push(cov);
+            pixels.push(*q);
+        }
+        if pts.len() >= cfg.min_points {
+            matched.push(Conductor3d {
+                left: li[i],
+                right: ri[j],
+                pixels,
+                points_in_rect: pts,
+                cov_rect: covs,
+                disparity_rms_px: ps.rms,
+            });
+        }
+    }
+    PairConductors {
+        left_curves: left,
+        right_curves: right,
+        matched,
+    }
+}
+
+/// Both steps on one rectified pair.
+pub fn conductors_in_pair(
+    rig: &StereoRig,
+    left_rect: &Mat,
+    right_rect: &Mat,
+    detector: &LineDetector,
+    d_range: (f64, f64),
+    cfg: &ConductorConfig,
+) -> Result<PairConductors, VegetationError> {
+    let l = curves_in_image(left_rect, detector, cfg)?;
+    let r = curves_in_image(right_rect, detector, cfg)?;
+    Ok(match_curves(rig, l, r, d_range, cfg))
+}

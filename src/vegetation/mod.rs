@@ -1,0 +1,536 @@
+//! Vegetation encroachment: conductors in 3-D, tree heights, the ground frame, and clearance against the
+//! clearance table (NERC FAC-003 MVCD + utility margin), per the vegetation paper (docs/vegetation.md).
+//!
+//! Owns: epipolar-line intersection matching of conductors and their per-span 3-D curves ([`conductors`],
+//! [`span`]), tree heights from matched features in tree boxes and the [`TreeBoxSource`] interface
+//! ([`trees`]), the ground frame and ground height ([`ground`]), the clearance table and severities
+//! ([`clearance`]), and [`VegetationStage`], which turns a rectified pair + its `ground_from_rect` into
+//! conductors, trees, clearances, alarms and journal sightings.
+//! Must not touch: 2-D line detection (`lines`), the geo chain (`geo`), the pipeline's threads, the
+//! journal file, or the simulator (oracle tree boxes are built in `eval::clearance`).
+
+pub mod clearance;
+pub mod conductors;
+pub mod ground;
+pub mod span;
+pub mod trees;
+
+pub use clearance::{ClearanceSeverity, ClearanceTable, Requirement};
+pub use conductors::{ConductorConfig, Curve2d, PairConductors};
+pub use ground::{GroundConfig, GroundFrame, GroundFromRect, GroundModel, GroundSource};
+pub use span::{SpanConfig, SpanCurve, SpanTracker};
+pub use trees::{NoTreeBoxes, StereoMatch, TreeBox, TreeBoxSource, TreeConfig};
+
+use crate::geo::{MountConfig, UavPose};
+use crate::journal::{FindingKind, Severity, Sighting};
+use crate::lines::{LineConfig, LineDetector};
+use crate::pipeline::Alarm;
+use crate::stereo::StereoRig;
+use nalgebra::Point3;
+use opencv::core::Mat;
+use opencv::imgproc;
+use opencv::prelude::*;
+use serde::Serialize;
+
+#[derive(Debug, thiserror::Error)]
+pub enum VegetationError {
+    #[error("clearance table {origin}: {reason}")]
+    Table { origin: String, reason: String },
+    #[error("no clearance-table row for a {voltage_kv} kV line: {reason}; add a [[mvcd]] row from the standard")]
+    NoClearanceRow { voltage_kv: f64, reason: String },
+    #[error("line altitude {altitude_m:.0} m is above the clearance table's last altitude band ({top_m:.0} m); add the standard's column for it")]
+    NoAltitudeBand { altitude_m: f64, top_m: f64 },
+    #[error("pose: {0}")]
+    Pose(String),
+    #[error("input: {0}")]
+    Input(String),
+    #[error("tree boxes: {0}")]
+    TreeBoxes(String),
+    #[error(transparent)]
+    Lines(#[from] crate::lines::LinesError),
+    #[error("OpenCV: {0}")]
+    Cv(#[from] opencv::Error),
+}
+
+/// Everything the stage needs besides the images.
+#[derive(Debug, Clone)]
+pub struct VegetationConfig {
+    pub lines: LineConfig,
+    pub conductors: ConductorConfig,
+    pub spans: SpanConfig,
+    pub trees: TreeConfig,
+    pub ground: GroundConfig,
+    pub ground_source: GroundSource,
+    /// Working range: bounds the disparity search of conductors and tree features.
+    pub min_range_m: f64,
+    pub max_range_m: f64,
+    pub line_voltage_kv: f64,
+    /// Line altitude AMSL for the altitude correction; `None` = the ground frame origin's altitude.
+    pub line_altitude_m: Option<f64>,
+    pub table: ClearanceTable,
+    /// How far a conductor curve is trusted beyond its observed stretch for clearances (m).
+    pub curve_extend_m: f64,
+    /// Join a tree sighting to a known tree within this horizontal distance of its top (m).
+    pub tree_join_m: f64,
+}
+
+impl VegetationConfig {
+    pub fn new(line_voltage_kv: f64, table: ClearanceTable) -> Self {
+        Self {
+            lines: LineConfig::default(),
+            conductors: ConductorConfig::default(),
+            spans: SpanConfig::default(),
+            trees: TreeConfig::default(),
+            ground: GroundConfig::default(),
+            ground_source: GroundSource::Stereo,
+            min_range_m: 4.0,
+            max_range_m: 120.0,
+            line_voltage_kv,
+            line_altitude_m: None,
+            table,
+            curve_extend_m: 15.0,
+            tree_join_m: 3.0,
+        }
+    }
+}
+
+/// One rectified pair and where its camera was.
+pub struct FrameInput<'a> {
+    pub index: u64,
+    pub t_us: u64,
+    pub left_rect: &'a Mat,
+    pub right_rect: &'a Mat,
+    /// Rectified left camera → ground ENU (from the pose: [`VegetationStage::ground_from_pose`]; on a tower:
+    /// from the field calibration).
+    pub ground_from_rect: GroundFromRect,
+}
+
+/// One tree as known so far (all its sightings).
+#[derive(Debug, Clone, Serialize)]
+pub struct TreeEstimate {
+    pub id: usize,
+    /// Median of the per-sighting highest points (ground ENU).
+    pub top_enu: [f64; 3],
+    pub ground_z_m: f64,
+    pub ground_source: GroundSource,
+    pub height_m: f64,
+    pub sightings: usize,
+    /// Oracle label of the box it was last seen in (scoring only).
+    pub truth_id: Option<usize>,
+}
+
+/// Clearance of one tree to its nearest conductor.
+#[derive(Debug, Clone, Serialize)]
+pub struct Clearance {
+    pub tree: usize,
+    pub conductor_track: usize,
+    /// Robust smallest 3-D distance between the crown points and the conductor curve (m).
+    pub distance_m: f64,
+    /// Conductor height above the tree top at the tree's position along the span (m).
+    pub vertical_gap_m: Option<f64>,
+    pub severity: ClearanceSeverity,
+    pub inside_mvcd: bool,
+    pub required_m: f64,
+    pub closest_conductor_enu: [f64; 3],
+}
+
+/// What one frame changed, plus the current state.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct VegetationOut {
+    pub index: u64,
+    pub t_us: u64,
+    pub conductors_left: usize,
+    pub conductors_right: usize,
+    pub conductors_matched: usize,
+    pub tree_boxes: usize,
+    /// Trees measured in this frame (ids into `trees`).
+    pub trees_seen: Vec<usize>,
+    pub spans: Vec<SpanCurve>,
+    pub trees: Vec<TreeEstimate>,
+    pub clearances: Vec<Clearance>,
+    #[serde(skip)]
+    pub alarms: Vec<Alarm>,
+    #[serde(skip)]
+    pub sightings: Vec<Sighting>,
+    pub ms: f64,
+}
+
+#[derive(Debug, Clone)]
+struct TreeTrack {
+    tops: Vec<Point3<f64>>,
+    crown: Vec<Point3<f64>>,
+    truth_id: Option<usize>,
+    last_severity: ClearanceSeverity,
+}
+
+/// The vegetation stage: call [`VegetationStage::process`] once per rectified pair, in capture order.
+pub struct VegetationStage {
+    pub cfg: VegetationConfig,
+    rig: StereoRig,
+    mount: MountConfig,
+    frame: GroundFrame,
+    requirement: Requirement,
+    detector: LineDetector,
+    boxes: Box<dyn TreeBoxSource>,
+    spans: SpanTracker,
+    ground: GroundModel,
+    trees: Vec<TreeTrack>,
+}
+
+fn to_gray(img: &Mat) -> Result<Mat, VegetationError> {
+    let mut g = Mat::default();
+    match img.channels() {
+        1 => img.convert_to(&mut g, opencv::core::CV_8U, 1.0, 0.0)?,
+        3 => imgproc::cvt_color_def(img, &mut g, imgproc::COLOR_BGR2GRAY)?,
+        c => {
+            return Err(VegetationError::Input(format!(
+                "image with {c} channels (need grey or BGR)"
+            )))
+        }
+    }
+    Ok(g)
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+impl VegetationStage {
+    /// `frame` is the ground frame (origin on the ground at home); `mount` the camera's mounting (drone).
+    pub fn new(
+        rig: StereoRig,
+        mount: MountConfig,
+        frame: GroundFrame,
+        cfg: VegetationConfig,
+        boxes: Box<dyn TreeBoxSource>,
+    ) -> Result<Self, VegetationError> {
+        let alt = cfg.line_altitude_m.unwrap_or(frame.origin.alt_m);
+        let requirement = cfg.table.requirement(cfg.line_voltage_kv, alt)?;
+        Ok(Self {
+            detector: LineDetector::new(cfg.lines.clone()),
+            spans: SpanTracker::new(cfg.spans),
+            ground: GroundModel::new(0.0, cfg.ground),
+            cfg,
+            rig,
+            mount,
+            frame,
+            requirement,
+            boxes,
+            trees: Vec::new(),
+        })
+    }
+
+    pub fn requirement(&self) -> &Requirement {
+        &self.requirement
+    }
+
+    pub fn ground_frame(&self) -> &GroundFrame {
+        &self.frame
+    }
+
+    pub fn ground_model(&self) -> &GroundModel {
+        &self.ground
+    }
+
+    pub fn tree_box_label(&self) -> String {
+        self.boxes.label()
+    }
+
+    /// `ground_from_rect` of a drone frame from its pose.
+    pub fn ground_from_pose(&self, pose: &UavPose) -> Result<GroundFromRect, VegetationError> {
+        self.frame.ground_from_rect(&self.rig, &self.mount, pose)
+    }
+
+    fn d_range(&self) -> (f64, f64) {
+        let fb = self.rig.focal_px() * self.rig.baseline_m();
+        (fb / self.cfg.max_range_m, fb / self.cfg.min_range_m)
+    }
+
+    /// Process one pair.
+    pub fn process(&mut self, inp: &FrameInput) -> Result<VegetationOut, VegetationError> {
+        let t0 = std::time::Instant::now();
+        let (w, h) = (self.rig.image_width as i32, self.rig.image_height as i32);
+        for (name, m) in [("left", inp.left_rect), ("right", inp.right_rect)] {
+            if m.cols() != w || m.rows() != h {
+                return Err(VegetationError::Input(format!(
+                    "frame {}: {name} image is {}x{}, the rig is {w}x{h} (wrong rig file or scale?)",
+                    inp.index,
+                    m.cols(),
+                    m.rows()
+                )));
+            }
+        }
+        let g = inp.ground_from_rect;
+        let d_range = self.d_range();
+        let mut out = VegetationOut {
+            index: inp.index,
+            t_us: inp.t_us,
+            ..Default::default()
+        };
+
+        // Conductors.
+        let pc = conductors::conductors_in_pair(
+            &self.rig,
+            inp.left_rect,
+            inp.right_rect,
+            &self.detector,
+            d_range,
+            &self.cfg.conductors,
+        )?;
+        out.conductors_left = pc.left_curves.len();
+        out.conductors_right = pc.right_curves.len();
+        out.conductors_matched = pc.matched.len();
+        let mut tracks_seen = Vec::new();
+        for c in &pc.matched {
+            let pts: Vec<Point3<f64>> = c.points_in_rect.iter().map(|p| g.apply(p)).collect();
+            tracks_seen.extend(self.spans.add(inp.index, &pts));
+        }
+
+        // Trees and ground points.
+        let boxes: Vec<TreeBox> = self
+            .boxes
+            .boxes(inp.index, inp.t_us, inp.left_rect)?
+            .into_iter()
+            .filter(|b| {
+                b.rect_px[2] - b.rect_px[0] >= self.cfg.trees.min_box_px
+                    && b.rect_px[3] - b.rect_px[1] >= self.cfg.trees.min_box_px
+            })
+            .collect();
+        out.tree_boxes = boxes.len();
+        let (lg, rg) = (to_gray(inp.left_rect)?, to_gray(inp.right_rect)?);
+        let matches = trees::stereo_matches(&lg, &rg, d_range, &self.cfg.trees)?;
+        let mut in_box: Vec<Vec<Point3<f64>>> = vec![Vec::new(); boxes.len()];
+        let mut in_box_rect: Vec<Vec<Point3<f64>>> = vec![Vec::new(); boxes.len()];
+        for m in &matches {
+            let Some(p_rect) = self.rig.disparity_to_point_rect(m.x, m.y, m.disparity_px) else {
+                continue;
+            };
+            let p = g.apply(&p_rect);
+            let mut inside = false;
+            for (k, b) in boxes.iter().enumerate() {
+                if b.contains(m.x, m.y) {
+                    in_box[k].push(p);
+                    in_box_rect[k].push(p_rect);
+                    inside = true;
+                }
+            }
+            if !inside {
+                self.ground.add(&p);
+            }
+        }
+        for (k, b) in boxes.iter().enumerate() {
+            let pts = &in_box[k];
+            if pts.len() < self.cfg.trees.min_points {
+                continue;
+            }
+            // Range consistency: drop background past the crown and objects in front of it.
+            let mut ranges: Vec<f64> = in_box_rect[k].iter().map(|p| p.coords.norm()).collect();
+            let r_med = median(&mut ranges);
+            let box_w_m = (b.rect_px[2] - b.rect_px[0]) * r_med / self.rig.focal_px();
+            let band = self.cfg.trees.range_band_m.max(0.6 * box_w_m);
+            let crown: Vec<Point3<f64>> = pts
+                .iter()
+                .zip(&in_box_rect[k])
+                .filter(|(_, pr)| (pr.coords.norm() - r_med).abs() <= band)
+                .map(|(p, _)| *p)
+                .collect();
+            if crown.len() < self.cfg.trees.min_points {
+                continue;
+            }
+            let top = *crown
+                .iter()
+                .max_by(|a, b| a.z.total_cmp(&b.z))
+                .ok_or_else(|| VegetationError::Input("empty crown".into()))?;
+            // Join to a known tree by the horizontal position of its top.
+            let id = self
+                .trees
+                .iter()
+                .enumerate()
+                .filter_map(|(i, t)| {
+                    let mut e: Vec<f64> = t.tops.iter().map(|q| q.x).collect();
+                    let mut n: Vec<f64> = t.tops.iter().map(|q| q.y).collect();
+                    let d = (median(&mut e) - top.x).hypot(median(&mut n) - top.y);
+                    (d <= self.cfg.tree_join_m).then_some((i, d))
+                })
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .map(|(i, _)| i);
+            let id = match id {
+                Some(i) => i,
+                None => {
+                    self.trees.push(TreeTrack {
+                        tops: Vec::new(),
+                        crown: Vec::new(),
+                        truth_id: None,
+                        last_severity: ClearanceSeverity::Ok,
+                    });
+                    self.trees.len() - 1
+                }
+            };
+            let t = &mut self.trees[id];
+            t.tops.push(top);
+            if t.crown.len() < 5000 {
+                t.crown.extend(crown.iter().copied());
+            }
+            if b.truth_id.is_some() {
+                t.truth_id = b.truth_id;
+            }
+            out.trees_seen.push(id);
+        }
+
+        self.summarise(&mut out, &tracks_seen);
+        out.ms = t0.elapsed().as_secs_f64() * 1e3;
+        Ok(out)
+    }
+
+    /// Current estimates of every tree.
+    pub fn tree_estimates(&self) -> Vec<TreeEstimate> {
+        self.trees
+            .iter()
+            .enumerate()
+            .map(|(id, t)| {
+                let mut e: Vec<f64> = t.tops.iter().map(|q| q.x).collect();
+                let mut n: Vec<f64> = t.tops.iter().map(|q| q.y).collect();
+                let mut z: Vec<f64> = t.tops.iter().map(|q| q.z).collect();
+                let top = [median(&mut e), median(&mut n), median(&mut z)];
+                let (gz, src) = self.ground.height(self.cfg.ground_source, top[0], top[1]);
+                TreeEstimate {
+                    id,
+                    top_enu: top,
+                    ground_z_m: gz,
+                    ground_source: src,
+                    height_m: top[2] - gz,
+                    sightings: t.tops.len(),
+                    truth_id: t.truth_id,
+                }
+            })
+            .collect()
+    }
+
+    /// Clearance of each tree to its nearest conductor curve.
+    pub fn clearances(&self, curves: &[SpanCurve], trees: &[TreeEstimate]) -> Vec<Clearance> {
+        let mut out = Vec::new();
+        for t in trees {
+            let track = &self.trees[t.id];
+            let mut best: Option<Clearance> = None;
+            for c in curves {
+                let (s, _) = c.coords_of(&Point3::from(t.top_enu));
+                let ext = self.cfg.curve_extend_m;
+                if s < c.s_min - ext || s > c.s_max + ext {
+                    continue;
+                }
+                // Robust minimum: the 5th percentile of crown-point distances (single mismatches are not
+                // the crown).
+                let mut d: Vec<(f64, Point3<f64>)> =
+                    track.crown.iter().map(|p| c.distance_to(p, ext)).collect();
+                if d.is_empty() {
+                    continue;
+                }
+                d.sort_by(|a, b| a.0.total_cmp(&b.0));
+                let (dist, q) = d[(d.len() / 20).min(d.len() - 1)];
+                let gap = (s >= c.s_min - ext && s <= c.s_max + ext)
+                    .then(|| c.point_at(s).z - t.top_enu[2]);
+                if best.as_ref().is_none_or(|b| dist < b.distance_m) {
+                    best = Some(Clearance {
+                        tree: t.id,
+                        conductor_track: c.track,
+                        distance_m: dist,
+                        vertical_gap_m: gap,
+                        severity: self.requirement.classify(dist),
+                        inside_mvcd: self.requirement.inside_mvcd(dist),
+                        required_m: self.requirement.required_m,
+                        closest_conductor_enu: [q.x, q.y, q.z],
+                    });
+                }
+            }
+            out.extend(best);
+        }
+        out
+    }
+
+    fn summarise(&mut self, out: &mut VegetationOut, tracks_seen: &[usize]) {
+        out.spans = self.spans.curves();
+        out.trees = self.tree_estimates();
+        out.clearances = self.clearances(&out.spans, &out.trees);
+        // Alarms when a tree's clearance gets worse than it was; sightings for what this frame updated.
+        for c in &out.clearances {
+            let t = &mut self.trees[c.tree];
+            if c.severity > t.last_severity {
+                let sev = match c.severity {
+                    ClearanceSeverity::Violation => Severity::Critical,
+                    ClearanceSeverity::Warning => Severity::Warning,
+                    ClearanceSeverity::Ok => Severity::Info,
+                };
+                let te = &out.trees[c.tree];
+                out.alarms.push(Alarm {
+                    t_us: out.t_us,
+                    severity: sev,
+                    text: format!(
+                        "vegetation {}: tree {:.1} m high is {:.1} m from a conductor (required {:.1} m){}",
+                        match c.severity {
+                            ClearanceSeverity::Violation => "VIOLATION",
+                            _ => "warning",
+                        },
+                        te.height_m,
+                        c.distance_m,
+                        c.required_m,
+                        if c.inside_mvcd { ", inside the FAC-003 MVCD" } else { "" }
+                    ),
+                });
+            }
+            t.last_severity = t.last_severity.max(c.severity);
+        }
+        let conf = |n: usize| (1.0 - 1.0 / (1.0 + n as f64)).min(0.99);
+        for &id in &out.trees_seen {
+            let te = &out.trees[id];
+            let c = out.clearances.iter().find(|c| c.tree == id);
+            let g = self.frame.geodetic_from_enu(&Point3::from(te.top_enu));
+            out.sightings.push(Sighting {
+                t_us: out.t_us as i64,
+                frame: out.index,
+                kind: FindingKind::Vegetation,
+                lat_deg: g.lat_deg,
+                lon_deg: g.lon_deg,
+                alt_m: g.alt_m,
+                sigma_h_m: 0.5,
+                sigma_v_m: 0.3,
+                confidence: conf(te.sightings),
+                attrs: serde_json::json!({
+                    "span": c.map(|c| format!("C{}", c.conductor_track)),
+                    "height_m": te.height_m,
+                    "distance_m": c.map(|c| c.distance_m),
+                    "vertical_gap_m": c.and_then(|c| c.vertical_gap_m),
+                    "required_m": c.map(|c| c.required_m),
+                    "severity": c.map_or("ok", |c| c.severity.journal_str()),
+                    "ground": te.ground_source,
+                    "tree_boxes": self.boxes.label(),
+                }),
+                evidence: None,
+            });
+        }
+        for s in out.spans.iter().filter(|s| tracks_seen.contains(&s.track)) {
+            let lp = Point3::from(s.lowest_enu);
+            let (gz, src) = self.ground.height(self.cfg.ground_source, lp.x, lp.y);
+            let g = self.frame.geodetic_from_enu(&lp);
+            out.sightings.push(Sighting {
+                t_us: out.t_us as i64,
+                frame: out.index,
+                kind: FindingKind::Conductor,
+                lat_deg: g.lat_deg,
+                lon_deg: g.lon_deg,
+                alt_m: g.alt_m,
+                sigma_h_m: 1.0,
+                sigma_v_m: s.rms_m.max(0.05),
+                confidence: if s.lowest_observed { 0.9 } else { 0.4 },
+                attrs: serde_json::json!({
+                    "span": format!("C{}", s.track),
+                    "height_m": lp.z - gz,
+                    "lowest_observed": s.lowest_observed,
+                    "ground": src,
+                    "points": s.points,
+                }),
+                evidence: None,
+            });
+        }
+    }
+}

@@ -1,0 +1,322 @@
+//! Conductor tracks across frames and the fitted 3-D curve of each span.
+//!
+//! A conductor hangs in the vertical plane through its two clamps, so its 3-D points (ground ENU) are
+//! described by a horizontal line (direction `u`, lateral offset) and a height profile z(s) along it. Each
+//! frame's triangulated conductor is joined to the track with the same horizontal line (angle, lateral
+//! offset) and a consistent height; a new track starts otherwise. Per track the profile is fitted with a
+//! parabola z = a s² + b s + c (iteratively reweighted, outliers > 3 robust σ dropped) — over a span's
+//! sag-to-length ratio (3 % here) a parabola and a catenary differ by millimetres (docs/vegetation.md).
+//! Its vertex is the lowest point; it is marked `observed` only when it lies inside the observed s-range.
+
+use nalgebra::{Point3, Vector2};
+use serde::Serialize;
+
+#[derive(Debug, Clone, Copy)]
+pub struct SpanConfig {
+    pub join_angle_deg: f64,
+    pub join_lateral_m: f64,
+    pub join_height_m: f64,
+    /// Fewest frames and points before a track is reported.
+    pub min_frames: usize,
+    pub min_points: usize,
+    /// Fewest metres of conductor covered (s-range) before a curve is fitted.
+    pub min_length_m: f64,
+    /// Cap on stored points per track (oldest thinned first).
+    pub max_points: usize,
+}
+
+impl Default for SpanConfig {
+    fn default() -> Self {
+        Self {
+            join_angle_deg: 3.0,
+            join_lateral_m: 1.2,
+            join_height_m: 1.5,
+            min_frames: 2,
+            min_points: 30,
+            min_length_m: 20.0,
+            max_points: 20_000,
+        }
+    }
+}
+
+/// The fitted conductor of one track.
+#[derive(Debug, Clone, Serialize)]
+pub struct SpanCurve {
+    pub track: usize,
+    /// Horizontal direction (east, north), unit.
+    pub dir_en: [f64; 2],
+    /// Horizontal line: points (e, n) = `lateral_m · normal + s · dir`, normal = (dir.n, −dir.e).
+    pub lateral_m: f64,
+    /// z = a s² + b s + c (ground ENU metres).
+    pub abc: [f64; 3],
+    pub s_min: f64,
+    pub s_max: f64,
+    pub points: usize,
+    pub frames: usize,
+    pub rms_m: f64,
+    /// Lowest point of the fitted curve (ground ENU) and whether it lies in the observed range.
+    pub lowest_enu: [f64; 3],
+    pub lowest_observed: bool,
+}
+
+impl SpanCurve {
+    pub fn normal_en(&self) -> [f64; 2] {
+        [self.dir_en[1], -self.dir_en[0]]
+    }
+    pub fn point_at(&self, s: f64) -> Point3<f64> {
+        let nrm = self.normal_en();
+        let [a, b, c] = self.abc;
+        Point3::new(
+            self.lateral_m * nrm[0] + s * self.dir_en[0],
+            self.lateral_m * nrm[1] + s * self.dir_en[1],
+            a * s * s + b * s + c,
+        )
+    }
+    /// (s, lateral, height) of a point relative to this curve's plane.
+    pub fn coords_of(&self, p: &Point3<f64>) -> (f64, f64) {
+        let nrm = self.normal_en();
+        (
+            p.x * self.dir_en[0] + p.y * self.dir_en[1],
+            p.x * nrm[0] + p.y * nrm[1],
+        )
+    }
+    /// Smallest 3-D distance from `p` to the curve over its observed range extended by `extend_m`, and the
+    /// curve point where it is reached.
+    pub fn distance_to(&self, p: &Point3<f64>, extend_m: f64) -> (f64, Point3<f64>) {
+        let (s0, s1) = (self.s_min - extend_m, self.s_max + extend_m);
+        let n = (((s1 - s0) / 0.1).ceil() as usize).clamp(2, 200_000);
+        let mut best = (f64::INFINITY, Point3::origin());
+        for k in 0..=n {
+            let s = s0 + (s1 - s0) * k as f64 / n as f64;
+            let q = self.point_at(s);
+            let d = (q - p).norm();
+            if d < best.0 {
+                best = (d, q);
+            }
+        }
+        best
+    }
+}
+
+#[derive(Debug, Clone)]
+struct Track {
+    dir: Vector2<f64>,
+    lateral: f64,
+    /// (s, z, frame)
+    pts: Vec<(f64, f64, u64)>,
+    frames: std::collections::BTreeSet<u64>,
+}
+
+fn canonical_dir(d: Vector2<f64>) -> Vector2<f64> {
+    // One sign per line: the direction with angle in [0, π).
+    if d.y < 0.0 || (d.y == 0.0 && d.x < 0.0) {
+        -d
+    } else {
+        d
+    }
+}
+
+/// Horizontal line fit (PCA) of ENU points: direction, lateral offset, and (s, z) per point.
+fn horizontal_line(points: &[Point3<f64>]) -> Option<(Vector2<f64>, f64)> {
+    if points.len() < 2 {
+        return None;
+    }
+    let n = points.len() as f64;
+    let (me, mn) = (
+        points.iter().map(|p| p.x).sum::<f64>() / n,
+        points.iter().map(|p| p.y).sum::<f64>() / n,
+    );
+    let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+    for p in points {
+        let (x, y) = (p.x - me, p.y - mn);
+        sxx += x * x;
+        sxy += x * y;
+        syy += y * y;
+    }
+    let ang = 0.5 * (2.0 * sxy).atan2(sxx - syy);
+    let dir = canonical_dir(Vector2::new(ang.cos(), ang.sin()));
+    let nrm = Vector2::new(dir.y, -dir.x);
+    Some((dir, me * nrm.x + mn * nrm.y))
+}
+
+/// Robust parabola fit z(s); returns (abc, rms, inlier count).
+pub fn fit_parabola(sz: &[(f64, f64)]) -> Option<([f64; 3], f64, usize)> {
+    if sz.len() < 5 {
+        return None;
+    }
+    let s_mid = sz.iter().map(|p| p.0).sum::<f64>() / sz.len() as f64;
+    let scale = sz.iter().fold(1.0f64, |a, p| a.max((p.0 - s_mid).abs()));
+    let mut w = vec![1.0f64; sz.len()];
+    let mut c = nalgebra::Vector3::zeros();
+    let mut rms = 0.0;
+    for _ in 0..6 {
+        let mut ata = nalgebra::Matrix3::<f64>::zeros();
+        let mut atb = nalgebra::Vector3::<f64>::zeros();
+        for (p, wi) in sz.iter().zip(&w) {
+            if *wi <= 0.0 {
+                continue;
+            }
+            let u = (p.0 - s_mid) / scale;
+            let row = nalgebra::Vector3::new(1.0, u, u * u);
+            ata += row * row.transpose() * *wi;
+            atb += row * p.1 * *wi;
+        }
+        c = ata.lu().solve(&atb)?;
+        let res: Vec<f64> = sz
+            .iter()
+            .map(|p| {
+                let u = (p.0 - s_mid) / scale;
+                p.1 - (c[0] + c[1] * u + c[2] * u * u)
+            })
+            .collect();
+        let mut a: Vec<f64> = res.iter().map(|r| r.abs()).collect();
+        a.sort_by(f64::total_cmp);
+        let sigma = (1.4826 * a[a.len() / 2]).max(0.02);
+        for (wi, r) in w.iter_mut().zip(&res) {
+            *wi = if r.abs() <= 3.0 * sigma { 1.0 } else { 0.0 };
+        }
+        let kept: Vec<f64> = res
+            .iter()
+            .zip(&w)
+            .filter(|(_, w)| **w > 0.0)
+            .map(|(r, _)| r * r)
+            .collect();
+        rms = (kept.iter().sum::<f64>() / kept.len().max(1) as f64).sqrt();
+    }
+    let n_in = w.iter().filter(|w| **w > 0.0).count();
+    // Back to z = a s² + b s + c in unscaled s.
+    let (c0, c1, c2) = (c[0], c[1] / scale, c[2] / (scale * scale));
+    let a = c2;
+    let b = c1 - 2.0 * c2 * s_mid;
+    let cc = c0 - c1 * s_mid + c2 * s_mid * s_mid;
+    Some(([a, b, cc], rms, n_in))
+}
+
+/// All conductor tracks of a flight.
+#[derive(Debug, Clone, Default)]
+pub struct SpanTracker {
+    pub cfg: SpanConfig,
+    tracks: Vec<Track>,
+}
+
+impl SpanTracker {
+    pub fn new(cfg: SpanConfig) -> Self {
+        Self {
+            cfg,
+            tracks: Vec::new(),
+        }
+    }
+
+    /// Add one frame's triangulated conductor (ground ENU points). Returns the track index.
+    pub fn add(&mut self, frame: u64, points: &[Point3<f64>]) -> Option<usize> {
+        let (dir, lateral) = horizontal_line(points)?;
+        let join_cos = self.cfg.join_angle_deg.to_radians().cos();
+        let mut best: Option<(usize, f64)> = None;
+        for (k, t) in self.tracks.iter().enumerate() {
+            if t.dir.dot(&dir).abs() < join_cos
+                || (t.lateral - lateral).abs() > self.cfg.join_lateral_m
+            {
+                continue;
+            }
+            // Height consistency where the two overlap in s (or at the nearest stored point).
+            let tn = Vector2::new(t.dir.y, -t.dir.x);
+            let mut dz = Vec::new();
+            for p in points.iter().step_by((points.len() / 10).max(1)) {
+                let s = p.x * t.dir.x + p.y * t.dir.y;
+                let _ = tn;
+                if let Some(q) = t
+                    .pts
+                    .iter()
+                    .min_by(|a, b| (a.0 - s).abs().total_cmp(&(b.0 - s).abs()))
+                {
+                    if (q.0 - s).abs() < 15.0 {
+                        dz.push((q.1 - p.z).abs());
+                    }
+                }
+            }
+            if dz.is_empty() {
+                continue;
+            }
+            dz.sort_by(f64::total_cmp);
+            let m = dz[dz.len() / 2];
+            if m <= self.cfg.join_height_m && best.is_none_or(|b| m < b.1) {
+                best = Some((k, m));
+            }
+        }
+        let k = match best {
+            Some((k, _)) => k,
+            None => {
+                self.tracks.push(Track {
+                    dir,
+                    lateral,
+                    pts: Vec::new(),
+                    frames: Default::default(),
+                });
+                self.tracks.len() - 1
+            }
+        };
+        let t = &mut self.tracks[k];
+        for p in points {
+            t.pts.push((p.x * t.dir.x + p.y * t.dir.y, p.z, frame));
+        }
+        t.frames.insert(frame);
+        // Keep the horizontal line current: refit on all points every time (cheap at these counts).
+        let n = t.pts.len() as f64;
+        let tn = Vector2::new(t.dir.y, -t.dir.x);
+        let lat_new = points.iter().map(|p| p.x * tn.x + p.y * tn.y).sum::<f64>();
+        t.lateral = (t.lateral * (n - points.len() as f64) + lat_new) / n;
+        if t.pts.len() > self.cfg.max_points {
+            let keep: Vec<(f64, f64, u64)> = t.pts.iter().step_by(2).copied().collect();
+            t.pts = keep;
+        }
+        Some(k)
+    }
+
+    /// Fitted curves of every track with enough support.
+    pub fn curves(&self) -> Vec<SpanCurve> {
+        let mut out = Vec::new();
+        for (k, t) in self.tracks.iter().enumerate() {
+            if t.frames.len() < self.cfg.min_frames || t.pts.len() < self.cfg.min_points {
+                continue;
+            }
+            let (s_min, s_max) = t
+                .pts
+                .iter()
+                .fold((f64::MAX, f64::MIN), |a, p| (a.0.min(p.0), a.1.max(p.0)));
+            if s_max - s_min < self.cfg.min_length_m {
+                continue;
+            }
+            let sz: Vec<(f64, f64)> = t.pts.iter().map(|p| (p.0, p.1)).collect();
+            let Some((abc, rms, n_in)) = fit_parabola(&sz) else {
+                continue;
+            };
+            let [a, b, c] = abc;
+            let (s_low, observed) = if a > 1e-7 {
+                let sv = -b / (2.0 * a);
+                (sv, sv >= s_min && sv <= s_max)
+            } else {
+                // No sag visible: the lower end of the observed stretch is the lowest point seen.
+                let z0 = a * s_min * s_min + b * s_min + c;
+                let z1 = a * s_max * s_max + b * s_max + c;
+                (if z0 < z1 { s_min } else { s_max }, false)
+            };
+            let mut curve = SpanCurve {
+                track: k,
+                dir_en: [t.dir.x, t.dir.y],
+                lateral_m: t.lateral,
+                abc,
+                s_min,
+                s_max,
+                points: n_in,
+                frames: t.frames.len(),
+                rms_m: rms,
+                lowest_enu: [0.0; 3],
+                lowest_observed: observed,
+            };
+            let lp = curve.point_at(s_low);
+            curve.lowest_enu = [lp.x, lp.y, lp.z];
+            out.push(curve);
+        }
+        out
+    }
+}

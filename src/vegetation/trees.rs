@@ -1,0 +1,197 @@
+//! Tree boxes and tree heights: the paper's highest matched feature point inside each box.
+//!
+//! Features (SIFT, as the paper) are detected on both rectified images and matched along the epipolar row
+//! (|Δy| ≤ `row_band_px`, disparity in the working range, Lowe ratio, mutual best). Matches inside a tree
+//! box are that tree's crown points; the rest feed the stereo ground model. Inside a box, points whose
+//! range is far from the box's median range (background seen past the crown, a conductor or tower in
+//! front) are dropped; the highest remaining point in the ground frame is the tree top.
+//!
+//! Boxes come from a [`TreeBoxSource`]: the CNN detector (branch `trees`, not merged yet) or, on the
+//! simulator, the oracle boxes projected from the scene's tree solids (`eval::clearance`).
+
+use super::VegetationError;
+use opencv::core::{KeyPoint, Mat, Vector};
+use opencv::features2d::{self, Feature2DTrait};
+use opencv::prelude::*;
+use serde::Serialize;
+
+/// One tree box in the rectified left image.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct TreeBox {
+    /// `[x0, y0, x1, y1]`, rectified left pixels.
+    pub rect_px: [f64; 4],
+    pub score: f32,
+    /// Set only by oracle sources (the simulator's tree id), for scoring; never used by the measurement.
+    pub truth_id: Option<usize>,
+}
+
+impl TreeBox {
+    pub fn contains(&self, x: f64, y: f64) -> bool {
+        x >= self.rect_px[0] && x <= self.rect_px[2] && y >= self.rect_px[1] && y <= self.rect_px[3]
+    }
+}
+
+/// Where tree boxes come from.
+pub trait TreeBoxSource: Send {
+    /// Boxes for one frame (`index` and `t_us` as the capture gave them).
+    fn boxes(
+        &mut self,
+        index: u64,
+        t_us: u64,
+        left_rect: &Mat,
+    ) -> Result<Vec<TreeBox>, VegetationError>;
+    /// Label shown in outputs (e.g. "truth (oracle)" or "cnn").
+    fn label(&self) -> String;
+    /// Whether the boxes come from ground truth (outputs must say so).
+    fn is_oracle(&self) -> bool;
+}
+
+/// No tree detector: conductors and clearance to known vegetation only.
+pub struct NoTreeBoxes;
+
+impl TreeBoxSource for NoTreeBoxes {
+    fn boxes(&mut self, _: u64, _: u64, _: &Mat) -> Result<Vec<TreeBox>, VegetationError> {
+        Ok(Vec::new())
+    }
+    fn label(&self) -> String {
+        "none".into()
+    }
+    fn is_oracle(&self) -> bool {
+        false
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+pub struct TreeConfig {
+    pub max_features: i32,
+    pub row_band_px: f32,
+    pub ratio: f32,
+    /// Keep crown points within this range band around the box's median range (m), widened for big boxes.
+    pub range_band_m: f64,
+    /// Fewest crown points for a height.
+    pub min_points: usize,
+    /// Boxes smaller than this (px, either side) are skipped.
+    pub min_box_px: f64,
+}
+
+impl Default for TreeConfig {
+    fn default() -> Self {
+        Self {
+            max_features: 6000,
+            row_band_px: 1.0,
+            ratio: 0.8,
+            range_band_m: 6.0,
+            min_points: 6,
+            min_box_px: 12.0,
+        }
+    }
+}
+
+/// A stereo feature match in rectified pixels.
+#[derive(Debug, Clone, Copy)]
+pub struct StereoMatch {
+    pub x: f64,
+    pub y: f64,
+    pub disparity_px: f64,
+}
+
+fn sift_features(gray: &Mat, n: i32) -> Result<(Vec<[f32; 2]>, Vec<f32>, usize), VegetationError> {
+    let mut det: opencv::core::Ptr<features2d::Feature2D> =
+        features2d::SIFT::create(n, 3, 0.02, 10.0, 1.6)?.into();
+    let mut kps = Vector::<KeyPoint>::new();
+    let mut desc = Mat::default();
+    det.detect_and_compute(gray, &Mat::default(), &mut kps, &mut desc, false)?;
+    let pts: Vec<[f32; 2]> = kps.iter().map(|k| [k.pt().x, k.pt().y]).collect();
+    if pts.is_empty() || desc.empty() {
+        return Ok((Vec::new(), Vec::new(), 128));
+    }
+    let desc = if desc.is_continuous() {
+        desc
+    } else {
+        desc.try_clone()?
+    };
+    let stride = desc.cols() as usize;
+    Ok((pts, desc.data_typed::<f32>()?.to_vec(), stride))
+}
+
+fn l2(a: &[f32], b: &[f32]) -> f32 {
+    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f32>()
+}
+
+/// SIFT matches along epipolar rows with ratio test and mutual check.
+pub fn stereo_matches(
+    left_gray: &Mat,
+    right_gray: &Mat,
+    d_range: (f64, f64),
+    cfg: &TreeConfig,
+) -> Result<Vec<StereoMatch>, VegetationError> {
+    let (lp, ld, st) = sift_features(left_gray, cfg.max_features)?;
+    let (rp, rd, _) = sift_features(right_gray, cfg.max_features)?;
+    if lp.is_empty() || rp.is_empty() {
+        return Ok(Vec::new());
+    }
+    let h = left_gray.rows().max(1) as usize;
+    let bucket = |pts: &[[f32; 2]]| {
+        let mut rows: Vec<Vec<usize>> = vec![Vec::new(); h];
+        for (i, p) in pts.iter().enumerate() {
+            rows[(p[1].max(0.0) as usize).min(h - 1)].push(i);
+        }
+        rows
+    };
+    let (lrows, rrows) = (bucket(&lp), bucket(&rp));
+    let band = cfg.row_band_px;
+    let (dmin, dmax) = (d_range.0 as f32, d_range.1 as f32);
+    let best_two = |q: [f32; 2],
+                    qd: &[f32],
+                    rows: &Vec<Vec<usize>>,
+                    pts: &[[f32; 2]],
+                    dd: &[f32],
+                    lo: f32,
+                    hi: f32| {
+        let r0 = (q[1] - band).floor().max(0.0) as usize;
+        let r1 = ((q[1] + band).ceil() as usize).min(h - 1);
+        let (mut b, mut bd, mut sd) = (usize::MAX, f32::INFINITY, f32::INFINITY);
+        for row in rows.iter().take(r1 + 1).skip(r0) {
+            for &j in row {
+                let p = pts[j];
+                if (p[1] - q[1]).abs() > band || p[0] < lo || p[0] > hi {
+                    continue;
+                }
+                let d = l2(qd, &dd[j * st..(j + 1) * st]);
+                if d < bd {
+                    sd = bd;
+                    bd = d;
+                    b = j;
+                } else if d < sd {
+                    sd = d;
+                }
+            }
+        }
+        (b != usize::MAX).then_some((b, bd, sd))
+    };
+    let r2 = cfg.ratio * cfg.ratio; // distances are squared
+    let mut out = Vec::new();
+    for (i, q) in lp.iter().enumerate() {
+        let qd = &ld[i * st..(i + 1) * st];
+        let Some((j, bd, sd)) = best_two(*q, qd, &rrows, &rp, &rd, q[0] - dmax, q[0] - dmin) else {
+            continue;
+        };
+        if !(bd < r2 * sd || sd.is_infinite()) {
+            continue;
+        }
+        let p = rp[j];
+        let pd = &rd[j * st..(j + 1) * st];
+        let Some((back, _, _)) = best_two(p, pd, &lrows, &lp, &ld, p[0] + dmin, p[0] + dmax) else {
+            continue;
+        };
+        if back != i {
+            continue;
+        }
+        out.push(StereoMatch {
+            x: q[0] as f64,
+            y: 0.5 * (q[1] + p[1]) as f64,
+            disparity_px: (q[0] - p[0]) as f64,
+        });
+    }
+    Ok(out)
+}
