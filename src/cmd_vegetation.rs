@@ -12,8 +12,9 @@ pub struct EvalClearanceArgs {
     /// Tree boxes: `truth` (oracle: the scene's tree solids projected through the rig) or `cnn`.
     #[arg(long, default_value = "truth")]
     tree_boxes: String,
-    /// Ground under a point: `stereo` (terrain from the flight's stereo points) or `home` (plane at home).
-    #[arg(long, default_value = "stereo")]
+    /// Ground under a point: `home` (plane through home) or `stereo` (terrain from the flight's stereo
+    /// points; experimental, see docs/vegetation.md).
+    #[arg(long, default_value = "home")]
     ground: String,
     /// Clearance table (TOML); default: the built-in assets/clearance/fac003.toml.
     #[arg(long)]
@@ -108,6 +109,10 @@ pub fn eval_clearance(a: EvalClearanceArgs) -> Result<()> {
         (
             "  same, home-plane ground",
             f(r.conductor_height_rmse_home_plane_m),
+        ),
+        (
+            "conductor lowest-point altitude RMSE m",
+            f(r.conductor_lowest_alt_rmse_m),
         ),
         ("clearance RMSE m (per span)", f(r.clearance_rmse_m)),
         ("violations true", r.violations_true.to_string()),

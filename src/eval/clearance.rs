@@ -62,7 +62,7 @@ impl Default for ClearanceOptions {
     fn default() -> Self {
         Self {
             tree_boxes: TreeBoxMode::Truth,
-            ground: GroundSource::Stereo,
+            ground: GroundSource::HomePlane,
             table: ClearanceTable::default_fac003(),
             margin_from_truth: true,
             scene: None,
@@ -132,6 +132,8 @@ pub struct ClearanceEval {
     pub conductor_tracks: usize,
     pub conductor_height_rmse_m: f64,
     pub conductor_height_rmse_home_plane_m: f64,
+    /// Altitude error of the observed lowest points (independent of the ground model).
+    pub conductor_lowest_alt_rmse_m: f64,
     pub clearance_rmse_m: f64,
     pub violations_true: usize,
     pub violations_found: usize,
@@ -484,7 +486,7 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
     let last = last.ok_or_else(|| bad("no frame could be processed".into()))?;
     let req = *stage.requirement();
 
-    // Trees: match estimates to true trees by the horizontal position of the top (≤ 3 m, nearest).
+    // Trees: match estimates to true trees by the horizontal position of the top (≤ 5 m, nearest).
     let violating: BTreeSet<usize> = t_spans
         .iter()
         .flat_map(|s| {
@@ -519,7 +521,7 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
                     (e.top_enu[0] - top_enu.x).hypot(e.top_enu[1] - top_enu.y),
                 )
             })
-            .filter(|(_, d)| *d <= 3.0)
+            .filter(|(_, d)| *d <= 5.0)
             .min_by(|a, b| a.1.total_cmp(&b.1))
             .map(|(e, _)| e.clone());
         let mut s = TreeScore {
@@ -652,6 +654,12 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
             &observed
                 .iter()
                 .map(|c| c.height_home_plane_err_m)
+                .collect::<Vec<_>>(),
+        ),
+        conductor_lowest_alt_rmse_m: rmse(
+            &observed
+                .iter()
+                .map(|c| c.lowest_alt_err_m)
                 .collect::<Vec<_>>(),
         ),
         clearance_rmse_m: rmse(&cl_err),

@@ -349,7 +349,7 @@ pub fn curves_in_image(
         .iter()
         .filter_map(|c| refine_curve(&resp, thresh, c, cfg))
         .collect();
-    curves.sort_by(|a, b| b.points.len().cmp(&a.points.len()));
+    curves.sort_by_key(|c| std::cmp::Reverse(c.points.len()));
     let mut out: Vec<Curve2d> = Vec::new();
     for c in curves {
         let dup = out.iter().any(|o| {

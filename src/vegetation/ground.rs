@@ -111,16 +111,16 @@ pub struct GroundConfig {
     pub radius_m: f64,
     /// Fewest ground points needed in the radius.
     pub min_points: usize,
-    /// Points more than this above the neighbourhood's 10th percentile are not ground (crowns, towers).
-    pub max_above_low_m: f64,
+    /// Height percentile of the neighbourhood's points taken as the ground.
+    pub percentile: f64,
 }
 
 impl Default for GroundConfig {
     fn default() -> Self {
         Self {
-            radius_m: 6.0,
+            radius_m: 8.0,
             min_points: 12,
-            max_above_low_m: 1.5,
+            percentile: 0.15,
         }
     }
 }
@@ -195,16 +195,9 @@ impl GroundModel {
             return None;
         }
         zs.sort_by(f32::total_cmp);
-        let low = zs[zs.len() / 10] as f64;
-        let ground: Vec<f64> = zs
-            .iter()
-            .map(|&z| z as f64)
-            .filter(|&z| z <= low + self.cfg.max_above_low_m)
-            .collect();
-        if ground.len() < self.cfg.min_points / 2 {
-            return None;
-        }
-        Some(ground[ground.len() / 2])
+        // A low percentile: what is left in the cloud above the ground (crowns outside their boxes,
+        // tower members) only lifts the upper part.
+        Some(zs[((zs.len() as f64 * self.cfg.percentile) as usize).min(zs.len() - 1)] as f64)
     }
 
     /// Ground height under (e, n) with the chosen source; the stereo source falls back to the home plane.

@@ -72,6 +72,8 @@ pub struct VegetationConfig {
     pub curve_extend_m: f64,
     /// Join a tree sighting to a known tree within this horizontal distance of its top (m).
     pub tree_join_m: f64,
+    /// Stereo ground points farther than this are not used (their height error grows with range²).
+    pub ground_max_range_m: f64,
 }
 
 impl VegetationConfig {
@@ -82,14 +84,16 @@ impl VegetationConfig {
             spans: SpanConfig::default(),
             trees: TreeConfig::default(),
             ground: GroundConfig::default(),
-            ground_source: GroundSource::Stereo,
+            // The stereo terrain estimate is not reliable yet (docs/vegetation.md): the home plane by default.
+            ground_source: GroundSource::HomePlane,
             min_range_m: 4.0,
             max_range_m: 120.0,
             line_voltage_kv,
             line_altitude_m: None,
             table,
             curve_extend_m: 15.0,
-            tree_join_m: 3.0,
+            tree_join_m: 5.0,
+            ground_max_range_m: 70.0,
         }
     }
 }
@@ -141,6 +145,7 @@ pub struct VegetationOut {
     pub t_us: u64,
     pub conductors_left: usize,
     pub conductors_right: usize,
+    /// Matched and plausible (flat, long) in 3-D.
     pub conductors_matched: usize,
     pub tree_boxes: usize,
     /// Trees measured in this frame (ids into `trees`).
@@ -280,11 +285,13 @@ impl VegetationStage {
         )?;
         out.conductors_left = pc.left_curves.len();
         out.conductors_right = pc.right_curves.len();
-        out.conductors_matched = pc.matched.len();
         let mut tracks_seen = Vec::new();
         for c in &pc.matched {
             let pts: Vec<Point3<f64>> = c.points_in_rect.iter().map(|p| g.apply(p)).collect();
-            tracks_seen.extend(self.spans.add(inp.index, &pts));
+            if span::plausible_conductor(&pts, &self.cfg.spans) {
+                out.conductors_matched += 1;
+                tracks_seen.extend(self.spans.add(inp.index, &pts));
+            }
         }
 
         // Trees and ground points.
@@ -300,48 +307,65 @@ impl VegetationStage {
         out.tree_boxes = boxes.len();
         let (lg, rg) = (to_gray(inp.left_rect)?, to_gray(inp.right_rect)?);
         let matches = trees::stereo_matches(&lg, &rg, d_range, &self.cfg.trees)?;
-        let mut in_box: Vec<Vec<Point3<f64>>> = vec![Vec::new(); boxes.len()];
-        let mut in_box_rect: Vec<Vec<Point3<f64>>> = vec![Vec::new(); boxes.len()];
+        // Matches per box as (u, v, d); the rest are ground candidates (near enough for a useful height).
+        let mut in_box: Vec<Vec<[f64; 3]>> = vec![Vec::new(); boxes.len()];
+        let fb = self.rig.focal_px() * self.rig.baseline_m();
         for m in &matches {
-            let Some(p_rect) = self.rig.disparity_to_point_rect(m.x, m.y, m.disparity_px) else {
-                continue;
-            };
-            let p = g.apply(&p_rect);
             let mut inside = false;
             for (k, b) in boxes.iter().enumerate() {
                 if b.contains(m.x, m.y) {
-                    in_box[k].push(p);
-                    in_box_rect[k].push(p_rect);
+                    in_box[k].push([m.x, m.y, m.disparity_px]);
                     inside = true;
                 }
             }
-            if !inside {
-                self.ground.add(&p);
+            if !inside && m.disparity_px >= fb / self.cfg.ground_max_range_m {
+                if let Some(p_rect) = self.rig.disparity_to_point_rect(m.x, m.y, m.disparity_px) {
+                    self.ground.add(&g.apply(&p_rect));
+                }
             }
         }
+        let (iw, ih) = (w as f64, h as f64);
         for (k, b) in boxes.iter().enumerate() {
-            let pts = &in_box[k];
-            if pts.len() < self.cfg.trees.min_points {
+            // A box cut by the image border may have lost its top: it only masks ground points.
+            if b.rect_px[0] < 2.0
+                || b.rect_px[1] < 2.0
+                || b.rect_px[2] > iw - 3.0
+                || b.rect_px[3] > ih - 3.0
+            {
                 continue;
             }
-            // Range consistency: drop background past the crown and objects in front of it.
-            let mut ranges: Vec<f64> = in_box_rect[k].iter().map(|p| p.coords.norm()).collect();
-            let r_med = median(&mut ranges);
-            let box_w_m = (b.rect_px[2] - b.rect_px[0]) * r_med / self.rig.focal_px();
-            let band = self.cfg.trees.range_band_m.max(0.6 * box_w_m);
-            let crown: Vec<Point3<f64>> = pts
+            let px = &in_box[k];
+            if px.len() < self.cfg.trees.min_points {
+                continue;
+            }
+            // Disparity consistency: drop background past the crown and objects in front of it. The band
+            // is the crown's depth extent (about its width) plus the matching noise.
+            let mut ds: Vec<f64> = px.iter().map(|q| q[2]).collect();
+            let d_med = median(&mut ds);
+            let z_med = fb / d_med.max(1e-6);
+            let box_w_m = (b.rect_px[2] - b.rect_px[0]) * z_med / self.rig.focal_px();
+            let band_m = self.cfg.trees.range_band_m.max(0.6 * box_w_m);
+            let (d_lo, d_hi) = (fb / (z_med + band_m), fb / (z_med - band_m).max(0.5));
+            let mut crown_d: Vec<f64> = px
                 .iter()
-                .zip(&in_box_rect[k])
-                .filter(|(_, pr)| (pr.coords.norm() - r_med).abs() <= band)
-                .map(|(p, _)| *p)
+                .map(|q| q[2])
+                .filter(|d| *d >= d_lo && *d <= d_hi)
                 .collect();
-            if crown.len() < self.cfg.trees.min_points {
+            if crown_d.len() < self.cfg.trees.min_points {
                 continue;
             }
-            let top = *crown
+            // One depth per crown and frame (the median of its points): a single point's depth is metres
+            // off at 100 m, the median of tens is not; heights then come from the rows.
+            let d_crown = median(&mut crown_d);
+            let crown: Vec<Point3<f64>> = px
                 .iter()
-                .max_by(|a, b| a.z.total_cmp(&b.z))
-                .ok_or_else(|| VegetationError::Input("empty crown".into()))?;
+                .filter(|q| q[2] >= d_lo && q[2] <= d_hi)
+                .filter_map(|q| self.rig.disparity_to_point_rect(q[0], q[1], d_crown))
+                .map(|p| g.apply(&p))
+                .collect();
+            let Some(top) = crown.iter().max_by(|a, b| a.z.total_cmp(&b.z)).copied() else {
+                continue;
+            };
             // Join to a known tree by the horizontal position of its top.
             let id = self
                 .trees

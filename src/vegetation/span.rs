@@ -23,6 +23,10 @@ pub struct SpanConfig {
     pub min_length_m: f64,
     /// Cap on stored points per track (oldest thinned first).
     pub max_points: usize,
+    /// A frame's 3-D conductor must be this flat (|dz/ds|, chord) and long: tower members and other straight
+    /// edges that the 2-D detector also finds are steep or short.
+    pub max_slope: f64,
+    pub min_segment_m: f64,
 }
 
 impl Default for SpanConfig {
@@ -35,6 +39,8 @@ impl Default for SpanConfig {
             min_points: 30,
             min_length_m: 20.0,
             max_points: 20_000,
+            max_slope: 0.3,
+            min_segment_m: 4.0,
         }
     }
 }
@@ -137,6 +143,35 @@ fn horizontal_line(points: &[Point3<f64>]) -> Option<(Vector2<f64>, f64)> {
     let dir = canonical_dir(Vector2::new(ang.cos(), ang.sin()));
     let nrm = Vector2::new(dir.y, -dir.x);
     Some((dir, me * nrm.x + mn * nrm.y))
+}
+
+/// Whether one frame's triangulated conductor is plausible: a flat, long enough chord (ground ENU points).
+pub fn plausible_conductor(points: &[Point3<f64>], cfg: &SpanConfig) -> bool {
+    let Some((dir, _)) = horizontal_line(points) else {
+        return false;
+    };
+    let sz: Vec<(f64, f64)> = points
+        .iter()
+        .map(|p| (p.x * dir.x + p.y * dir.y, p.z))
+        .collect();
+    let (s0, s1) = sz
+        .iter()
+        .fold((f64::MAX, f64::MIN), |a, p| (a.0.min(p.0), a.1.max(p.0)));
+    if s1 - s0 < cfg.min_segment_m {
+        return false;
+    }
+    // Least-squares slope dz/ds.
+    let n = sz.len() as f64;
+    let (ms, mz) = (
+        sz.iter().map(|p| p.0).sum::<f64>() / n,
+        sz.iter().map(|p| p.1).sum::<f64>() / n,
+    );
+    let (mut sss, mut ssz) = (0.0, 0.0);
+    for p in &sz {
+        sss += (p.0 - ms) * (p.0 - ms);
+        ssz += (p.0 - ms) * (p.1 - mz);
+    }
+    sss > 0.0 && (ssz / sss).abs() <= cfg.max_slope
 }
 
 /// Robust parabola fit z(s); returns (abc, rms, inlier count).

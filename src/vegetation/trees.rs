@@ -77,7 +77,7 @@ pub struct TreeConfig {
 impl Default for TreeConfig {
     fn default() -> Self {
         Self {
-            max_features: 6000,
+            max_features: 4000,
             row_band_px: 1.0,
             ratio: 0.8,
             range_band_m: 6.0,
@@ -95,7 +95,10 @@ pub struct StereoMatch {
     pub disparity_px: f64,
 }
 
-fn sift_features(gray: &Mat, n: i32) -> Result<(Vec<[f32; 2]>, Vec<f32>, usize), VegetationError> {
+/// Keypoint positions, descriptors (row-major floats) and the descriptor length.
+type SiftFeatures = (Vec<[f32; 2]>, Vec<f32>, usize);
+
+fn sift_features(gray: &Mat, n: i32) -> Result<SiftFeatures, VegetationError> {
     let mut det: opencv::core::Ptr<features2d::Feature2D> =
         features2d::SIFT::create(n, 3, 0.02, 10.0, 1.6)?.into();
     let mut kps = Vector::<KeyPoint>::new();

@@ -1,0 +1,77 @@
+//! `eval clearance` on a short rendering of the vegetation flight (assets/scenes/veg_corridor.toml): the
+//! CLI's JSON has the documented keys, the oracle is labelled, trees are measured, and at least one of
+//! the scene's violating trees (trees 0 and 1 of span 0) is found. Renders 20 pairs at scale 0.4.
+
+use linescout::sim::{record, RecordOptions};
+use std::path::Path;
+use std::process::Command;
+
+#[test]
+fn eval_clearance_reports_the_keys_and_finds_a_violating_tree() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("flight");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    record(&RecordOptions {
+        scene: root.join("assets/scenes/veg_corridor.toml"),
+        out: out.clone(),
+        scale: 0.4,
+        frames: Some(20),
+        seed: None,
+    })
+    .expect("record a short flight");
+    let o = Command::new(env!("CARGO_BIN_EXE_linescout"))
+        .current_dir(root)
+        .args(["eval", "clearance", "--json"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8(o.stdout).unwrap();
+    assert_eq!(
+        text.trim().lines().count(),
+        1,
+        "exactly one JSON object: {text}"
+    );
+    let v: serde_json::Value = serde_json::from_str(text.trim()).unwrap();
+    for k in [
+        "trees",
+        "tree_height_rmse_m",
+        "conductor_height_rmse_m",
+        "violations_true",
+        "violations_found",
+        "violations_missed",
+        "false_alarms",
+    ] {
+        assert!(v.get(k).is_some(), "missing key {k}: {v}");
+    }
+    assert_eq!(v["tree_boxes_oracle"], true);
+    assert!(v["tree_boxes"].as_str().unwrap().contains("oracle"));
+    assert_eq!(v["violations_true"], 3, "{v}");
+    assert!(v["trees"].as_u64().unwrap() >= 2, "{v}");
+    assert!(
+        v["violations_found"].as_u64().unwrap() >= 1,
+        "no violating tree found: {}",
+        serde_json::to_string_pretty(&v["per_tree"]).unwrap()
+    );
+    assert_eq!(
+        v["violations_found"].as_u64().unwrap() + v["violations_missed"].as_u64().unwrap(),
+        3
+    );
+
+    // --tree-boxes cnn is refused with a message until the detector is merged; a bad folder is named.
+    let o = Command::new(env!("CARGO_BIN_EXE_linescout"))
+        .current_dir(root)
+        .args(["eval", "clearance", "--tree-boxes", "cnn"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--tree-boxes truth"));
+    let o = Command::new(env!("CARGO_BIN_EXE_linescout"))
+        .args(["eval", "clearance"])
+        .arg(dir.path().join("nope"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("nope"));
+}

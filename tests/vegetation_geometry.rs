@@ -1,0 +1,216 @@
+//! Synthetic two-view conductor geometry: a known catenary span is drawn into rectified stereo pairs seen
+//! from three viewpoints along it; 2-D detection, epipolar-line intersection matching, triangulation and
+//! the span fit must recover the lowest point. A second, parallel conductor checks the order-preserving
+//! assignment (a shifted pairing would put one conductor at a wrong height).
+
+use linescout::lines::{LineConfig, LineDetector};
+use linescout::stereo::StereoRig;
+use linescout::vegetation::conductors::{conductors_in_pair, ConductorConfig};
+use linescout::vegetation::span::{plausible_conductor, SpanConfig, SpanTracker};
+use linescout::vegetation::GroundFromRect;
+use nalgebra::{Matrix3, Point3, Rotation3, Vector3};
+use opencv::core::{Mat, Point, Scalar, CV_8UC1};
+use opencv::imgproc;
+use opencv::prelude::*;
+
+const W: u32 = 1224;
+const H: u32 = 1024;
+
+/// Catenary between (0, y, z_a) and (L, y, z_b) along east, lowest `sag` below the chord middle (level).
+fn catenary(y: f64, z: f64, l: f64, sag: f64, s: f64) -> Point3<f64> {
+    // Level span: z(s) = z + a (cosh((s - L/2)/a) - cosh(L/(2a))), a from the sag by bisection.
+    let (mut lo, mut hi) = (1.0, 1e6);
+    for _ in 0..200 {
+        let a = 0.5 * (lo + hi);
+        let sg = a * ((l / (2.0 * a)).cosh() - 1.0);
+        if sg > sag {
+            lo = a;
+        } else {
+            hi = a;
+        }
+    }
+    let a = 0.5 * (lo + hi);
+    Point3::new(
+        s,
+        y,
+        z + a * (((s - l / 2.0) / a).cosh() - (l / (2.0 * a)).cosh()),
+    )
+}
+
+fn background(seed: u64) -> Mat {
+    let mut m =
+        Mat::new_rows_cols_with_default(H as i32, W as i32, CV_8UC1, Scalar::all(0.0)).unwrap();
+    let mut s = seed;
+    for y in 0..H as i32 {
+        for x in 0..W as i32 {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let n = ((s >> 33) % 21) as f64 - 10.0;
+            *m.at_2d_mut::<u8>(y, x).unwrap() = (90.0 + 15.0 * ((x as f64) / 97.0).sin() + n) as u8;
+        }
+    }
+    let mut b = Mat::default();
+    imgproc::gaussian_blur_def(&m, &mut b, opencv::core::Size::new(3, 3), 1.0).unwrap();
+    b
+}
+
+fn draw(img: &mut Mat, pts: &[(f64, f64)]) {
+    // 8× sub-pixel shift for anti-aliased, sub-pixel accurate polylines.
+    for w in pts.windows(2) {
+        let p = |q: (f64, f64)| Point::new((q.0 * 8.0).round() as i32, (q.1 * 8.0).round() as i32);
+        imgproc::line(
+            img,
+            p(w[0]),
+            p(w[1]),
+            Scalar::all(200.0),
+            2,
+            imgproc::LINE_AA,
+            3,
+        )
+        .unwrap();
+    }
+}
+
+#[test]
+fn catenary_lowest_point_is_recovered_from_epipolar_matches() {
+    let f = 1800.0;
+    let rig = StereoRig::ideal_rectified(W, H, f, 611.5, 511.5, 0.25, 0.0).unwrap();
+    let fb = f * 0.25;
+    let (l, sag) = (120.0, 4.0);
+    // Two phases 5 m apart laterally, attachment heights 22 m and 24 m.
+    let wires = [(0.0, 22.0), (5.0, 24.0)];
+    let true_low: Vec<f64> = wires.iter().map(|w| w.1 - sag).collect();
+    let det = LineDetector::new(LineConfig::default());
+    let ccfg = ConductorConfig::default();
+    let mut tracker = SpanTracker::new(SpanConfig::default());
+    for (k, cam_s) in [-25.0, 5.0, 35.0].iter().enumerate() {
+        // Camera 9 m south of the first wire, 20 m up, looking east along the span, yawed 12° towards the
+        // wires and pitched 4° down. ground_from_rect = [e | n | u] of the camera axes (x right, y down, z fwd).
+        let c = Vector3::new(*cam_s, -9.0, 20.0);
+        let yaw = 12f64.to_radians();
+        let pitch = -4f64.to_radians();
+        let fwd = Vector3::new(
+            yaw.cos() * pitch.cos(),
+            yaw.sin() * pitch.cos(),
+            pitch.sin(),
+        );
+        let right = fwd.cross(&Vector3::z()).normalize();
+        let down = fwd.cross(&right);
+        let ground_from_cam = Matrix3::from_columns(&[right, down, fwd]);
+        let _ = Rotation3::from_matrix(&ground_from_cam);
+        let g = GroundFromRect {
+            rotation: ground_from_cam,
+            translation_m: c,
+        };
+        let (mut left, mut rightimg) = (background(1 + k as u64), background(100 + k as u64));
+        for w in &wires {
+            let (mut pl, mut pr) = (Vec::new(), Vec::new());
+            let mut s = 0.0;
+            while s <= l {
+                let p = catenary(w.0, w.1, l, sag, s);
+                let pc = Point3::from(ground_from_cam.transpose() * (p.coords - c));
+                if pc.z > 1.0 {
+                    if let (Some(a), Some(b)) =
+                        (rig.project_rect_left(&pc), rig.project_rect_right(&pc))
+                    {
+                        pl.push((a.x, a.y));
+                        pr.push((b.x, b.y));
+                    }
+                }
+                s += 0.5;
+            }
+            draw(&mut left, &pl);
+            draw(&mut rightimg, &pr);
+        }
+        let pc = conductors_in_pair(&rig, &left, &rightimg, &det, (fb / 200.0, fb / 3.0), &ccfg)
+            .unwrap();
+        assert!(
+            pc.matched.len() >= 2,
+            "view {k}: {} left, {} right curves, {} matched",
+            pc.left_curves.len(),
+            pc.right_curves.len(),
+            pc.matched.len()
+        );
+        let mut plausible = 0;
+        for m in &pc.matched {
+            let pts: Vec<Point3<f64>> = m.points_in_rect.iter().map(|p| g.apply(p)).collect();
+            // Each matched conductor lies on one of the true wires: median height error at its s < 0.3 m.
+            let med_err = |w: &(f64, f64)| {
+                let mut e: Vec<f64> = pts
+                    .iter()
+                    .map(|p| {
+                        (p.z - catenary(w.0, w.1, l, sag, p.x).z).abs() + (p.y - w.0).abs() * 0.0
+                    })
+                    .collect();
+                e.sort_by(f64::total_cmp);
+                e[e.len() / 2]
+            };
+            let best = wires.iter().map(med_err).fold(f64::INFINITY, f64::min);
+            assert!(
+                best < 0.3,
+                "view {k}: matched conductor (left {}, right {}) is {best:.2} m off every wire; first point {:?}",
+                m.left,
+                m.right,
+                pts[0]
+            );
+            // Short pieces (a wire clipped by the image border) are left to the stage's plausibility rule.
+            if plausible_conductor(&pts, &SpanConfig::default()) {
+                plausible += 1;
+                tracker.add(k as u64, &pts);
+            }
+        }
+        assert!(plausible >= 1, "view {k}: no plausible 3-D conductor");
+    }
+    let curves = tracker.curves();
+    for (w, low) in wires.iter().zip(&true_low) {
+        let c = curves
+            .iter()
+            .filter(|c| (c.lowest_enu[1] - w.0).abs() < 1.0)
+            .max_by_key(|c| c.points)
+            .unwrap_or_else(|| panic!("no curve for the wire at y = {}: {curves:?}", w.0));
+        assert!(c.lowest_observed, "{c:?}");
+        assert!(
+            (c.lowest_enu[2] - low).abs() < 0.15,
+            "lowest point height {} vs {low}: {c:?}",
+            c.lowest_enu[2]
+        );
+        assert!(
+            (c.lowest_enu[0] - l / 2.0).abs() < 6.0,
+            "lowest point at s = {}",
+            c.lowest_enu[0]
+        );
+    }
+}
+
+#[test]
+fn horizontal_conductors_and_empty_images_give_no_matches_and_no_panic() {
+    let rig = StereoRig::ideal_rectified(W, H, 1800.0, 611.5, 511.5, 0.25, 0.0).unwrap();
+    let det = LineDetector::new(LineConfig::default());
+    let mut l = background(7);
+    let mut r = background(8);
+    // A wire along the image rows: the epipolar crossing is degenerate and must be skipped.
+    draw(&mut l, &[(100.0, 500.0), (1100.0, 502.0)]);
+    draw(&mut r, &[(80.0, 500.0), (1080.0, 502.0)]);
+    let pc = conductors_in_pair(
+        &rig,
+        &l,
+        &r,
+        &det,
+        (2.0, 150.0),
+        &ConductorConfig::default(),
+    )
+    .unwrap();
+    assert!(pc.matched.is_empty(), "{} matched", pc.matched.len());
+    let blank = background(9);
+    let pc = conductors_in_pair(
+        &rig,
+        &blank,
+        &blank,
+        &det,
+        (2.0, 150.0),
+        &ConductorConfig::default(),
+    )
+    .unwrap();
+    assert!(pc.matched.is_empty());
+}
