@@ -4,6 +4,7 @@
 //! them. Must not touch: the stages' algorithms (it calls them as a user would) or the simulator.
 
 pub mod clearance;
+pub mod insulators_sim;
 pub mod positioning;
 
 use std::path::{Path, PathBuf};
