@@ -1,9 +1,14 @@
-//! `linescout replay` and `linescout bench pipeline`: the binary side of the pipeline.
+//! `linescout replay`, `linescout demo` (the flight) and `linescout bench pipeline`: the binary side of the
+//! pipeline, and the pilot window around a run (eframe on the main thread, the run on a background one).
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use linescout::capture::Pace;
-use linescout::pipeline::replay::{replay as run_replay, ReplayOptions, ReplayOutcome};
+use linescout::overlay::window::{self, WindowControls, WindowOptions, WindowOut, WindowShared};
+use linescout::overlay::LayerMask;
+use linescout::pipeline::replay::{
+    replay as run_replay, replay_with, ReplayOptions, ReplayOutcome, RunHooks,
+};
 use linescout::pipeline::{DropPolicy, RunSummary};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -33,8 +38,101 @@ pub struct ReplayArgs {
     /// Capacity of each inter-stage queue.
     #[arg(long, default_value_t = 2)]
     pub queue: usize,
+    #[command(flatten)]
+    pub window: WindowArgs,
     #[arg(long)]
     pub json: bool,
+}
+
+/// The pilot window's options (shared by `replay` and `demo`).
+#[derive(Args, Clone)]
+pub struct WindowArgs {
+    /// No window: everything else runs the same (automatic when DISPLAY is not set).
+    #[arg(long)]
+    pub headless: bool,
+    /// Open the window full screen (toggle with F).
+    #[arg(long)]
+    pub fullscreen: bool,
+    /// Keep the window open on the last frame after the run until Q (the default closes it).
+    #[arg(long)]
+    pub hold: bool,
+}
+
+impl WindowArgs {
+    fn wanted(&self) -> bool {
+        if self.headless {
+            return false;
+        }
+        if !window::display_available() {
+            tracing::info!("no DISPLAY: running headless");
+            return false;
+        }
+        true
+    }
+}
+
+/// Run `body` (the pipeline) with the pilot window when one is wanted: the window owns the main thread,
+/// `body` runs on a background thread and gets the hooks (window output, layers, pause, marks). Closing
+/// the window stops the run cleanly; the run's end closes the window (unless `--hold`). Without a window,
+/// `body` runs here with empty hooks.
+fn with_window<T: Send + 'static>(
+    w: &WindowArgs,
+    title: &str,
+    live: bool,
+    stop: Arc<AtomicBool>,
+    body: impl FnOnce(RunHooks) -> Result<T> + Send + 'static,
+    note: impl Fn(&T) -> String + Send + 'static,
+) -> Result<T> {
+    if !w.wanted() {
+        return body(RunHooks::default());
+    }
+    let shared = WindowShared::new();
+    let layers = LayerMask::default();
+    let pause = Arc::new(AtomicBool::new(false));
+    let (ctl_tx, ctl_rx) = crossbeam_channel::unbounded();
+    let hooks = RunHooks {
+        video: vec![Box::new(WindowOut::new(shared.clone()))],
+        layers: Some(layers.clone()),
+        pause: Some(pause.clone()),
+        control: Some(ctl_rx),
+    };
+    let run = {
+        let shared = shared.clone();
+        std::thread::Builder::new()
+            .name("pipeline".into())
+            .spawn(move || {
+                let r = body(hooks);
+                shared.finish(match &r {
+                    Ok(t) => note(t),
+                    Err(e) => format!("run failed: {e:#}"),
+                });
+                r
+            })
+            .context("starting the pipeline thread")?
+    };
+    let controls = WindowControls {
+        layers,
+        pause: pause.clone(),
+        stop: stop.clone(),
+        control: ctl_tx,
+        live,
+    };
+    let opts = WindowOptions {
+        title: title.into(),
+        fullscreen: w.fullscreen,
+        hold: w.hold,
+    };
+    if let Err(e) = window::run(shared.clone(), controls, opts) {
+        // No GL/X after all: the run goes on headless.
+        tracing::error!("{e}; going on headless");
+    } else if !shared.done.load(Ordering::Acquire) {
+        tracing::warn!("window closed: stopping the run cleanly (journal flushed, report written)");
+        stop.store(true, Ordering::Release);
+    }
+    // A window gone must not leave a paused replay holding forever.
+    pause.store(false, Ordering::Release);
+    run.join()
+        .map_err(|_| anyhow::anyhow!("the pipeline thread panicked"))?
 }
 
 /// Ctrl-C / SIGTERM set the flag: capture stops, frames in flight finish, the journal is flushed.
@@ -97,8 +195,22 @@ pub fn replay(a: ReplayArgs) -> Result<()> {
         overlay_png: a.png,
         ..ReplayOptions::default()
     };
-    let o: ReplayOutcome = run_replay(&a.flight, &opts, stop_flag())
-        .with_context(|| format!("replaying {}", a.flight.display()))?;
+    let flight = a.flight.clone();
+    let stop = stop_flag();
+    let o: ReplayOutcome = with_window(
+        &a.window,
+        "linescout replay",
+        false,
+        stop.clone(),
+        move |hooks| {
+            replay_with(&flight, &opts, stop, hooks)
+                .with_context(|| format!("replaying {}", flight.display()))
+        },
+        |o: &ReplayOutcome| match &o.report_html {
+            Some(h) => format!("finished: report {}", h.display()),
+            None => "finished (no report, see the log)".into(),
+        },
+    )?;
     if a.json {
         println!("{}", serde_json::to_string(&o)?);
         return Ok(());
@@ -302,6 +414,154 @@ pub fn bench_pipeline(a: BenchPipelineArgs) -> Result<()> {
             st.join(", ")
         );
         println!("{:>11} on {}", "", r.flight.display());
+    }
+    Ok(())
+}
+
+/// `linescout demo`'s run options (the flight itself is recorded or re-used by `sim`).
+#[derive(Args, Clone)]
+pub struct DemoRunArgs {
+    /// Speed of the vehicle simulator and the camera replay (1 = real time: ≈ 170 s for the demo flight).
+    #[arg(long, default_value_t = 4.0)]
+    pub speed: f64,
+    /// UDP port (127.0.0.1) the onboard side listens on for the vehicle's MAVLink (default: a free one).
+    #[arg(long)]
+    pub mavlink_port: Option<u16>,
+    /// Output folder of the run (default <flight>/demo-run-<unix time>; must not hold a journal yet).
+    #[arg(long)]
+    pub run_out: Option<PathBuf>,
+    /// Write every N-th overlay frame to disk (0 = none).
+    #[arg(long, default_value_t = 1)]
+    pub overlay_every: u64,
+    #[command(flatten)]
+    pub window: WindowArgs,
+}
+
+/// `linescout demo`: record (or re-use) the simulated flight, then fly it end to end.
+pub fn demo(scene: &Path, flight: &Path, scale: f64, a: &DemoRunArgs, json: bool) -> Result<()> {
+    let rec = linescout::sim::record_or_reuse(&linescout::sim::RecordOptions {
+        scene: scene.to_path_buf(),
+        out: flight.to_path_buf(),
+        scale,
+        frames: None,
+        seed: None,
+    })
+    .with_context(|| {
+        format!(
+            "demo flight from {} into {}",
+            scene.display(),
+            flight.display()
+        )
+    })?;
+    if !json {
+        println!(
+            "flight {} ({}): {} stereo pairs at {} x {} px, {:.0} s of flight",
+            flight.display(),
+            if rec.reused { "re-used" } else { "recorded" },
+            rec.frames,
+            rec.image_width,
+            rec.image_height,
+            rec.flight_duration_s
+        );
+    }
+    flight_demo(flight, a, json)
+}
+
+/// The flight demo end to end (after the flight was recorded or re-used).
+pub fn flight_demo(flight: &Path, a: &DemoRunArgs, json: bool) -> Result<()> {
+    use linescout::demo::{run_flight_demo, FlightDemoOptions, FlightDemoOutcome};
+    let out = a.run_out.clone().unwrap_or_else(|| {
+        let secs = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0);
+        flight.join(format!("demo-run-{secs}"))
+    });
+    let opts = FlightDemoOptions {
+        flight: flight.to_path_buf(),
+        out,
+        speed: a.speed,
+        port: a.mavlink_port,
+        overlay_every: a.overlay_every,
+        log_every: if json { 0 } else { 10 },
+        ..FlightDemoOptions::default()
+    };
+    let stop = stop_flag();
+    let o: FlightDemoOutcome = with_window(
+        &a.window,
+        "linescout demo",
+        true,
+        stop.clone(),
+        move |hooks| {
+            run_flight_demo(&opts, stop, hooks)
+                .with_context(|| format!("demo flight {}", opts.flight.display()))
+        },
+        |o: &FlightDemoOutcome| match &o.report_html {
+            Some(h) => format!("landed: report {}", h.display()),
+            None => "finished (no report, see the log)".into(),
+        },
+    )?;
+    if json {
+        println!("{}", serde_json::to_string(&o)?);
+        return Ok(());
+    }
+    let s = &o.summary;
+    println!(
+        "demo flight {} ({}x{}) at x{} → {}",
+        o.flight.display(),
+        o.image_width,
+        o.image_height,
+        o.speed,
+        o.out.display()
+    );
+    let v = &o.vehicle;
+    println!(
+        "  vehicle simulator: {} of {} tlog frames sent over UDP ({} bytes) in {:.1} s{}",
+        v.frames_sent,
+        v.frames_in_tlog,
+        v.bytes_sent,
+        v.wall_s,
+        v.error
+            .as_ref()
+            .map(|e| format!(" — error: {e}"))
+            .unwrap_or_default()
+    );
+    match &o.telemetry {
+        Some(t) => println!(
+            "  onboard link {}: {} messages received, {} lost ({:.2} %), {} heartbeats sent back; recorded {}",
+            o.link,
+            t.health.received(),
+            t.health.lost(),
+            100.0 * t.health.loss_ratio(),
+            t.heartbeats_sent,
+            o.received_tlog.display()
+        ),
+        None => println!("  onboard link {}: no counters (node still shared)", o.link),
+    }
+    println!(
+        "  frames {} captured, {} processed, {} dropped {:?}, failed {:?}; {:.2} frames/s",
+        s.captured, s.processed, s.dropped, s.dropped_per_link, s.failed, s.fps
+    );
+    println!(
+        "  {} detections, {} located sightings, {} findings, {} alarms, {} operator marks",
+        s.detections, s.sightings, s.findings, s.alarms, s.marks
+    );
+    stage_table(s);
+    println!(
+        "  landing: {}",
+        s.landing_t_us
+            .map(|t| format!("seen on the link at {}", linescout::report::utc(t as i64)))
+            .unwrap_or_else(|| format!("not seen (run ended: {})", s.stop_reason))
+    );
+    println!(
+        "  overlay frames: {} in {}",
+        o.overlay_frames,
+        o.overlay_dir.display()
+    );
+    println!("  journal: {}", o.journal.display());
+    match &o.report_html {
+        Some(h) => println!("  report:  {}", h.display()),
+        None => println!("  report:  not written (see the log)"),
     }
     Ok(())
 }

@@ -184,22 +184,3 @@ pub fn print_summary(s: &RecordSummary, json: bool) -> Result<()> {
     println!("  files          left/ right/ manifest.json ground_truth.json flight.tlog rig.yml");
     Ok(())
 }
-
-/// `linescout demo` without `--stereo`: record (or re-use) the default flight.
-pub fn flight_demo(scene: PathBuf, out: PathBuf, scale: f64, json: bool) -> Result<()> {
-    let opts = RecordOptions {
-        scene: scene.clone(),
-        out: out.clone(),
-        scale,
-        frames: None,
-        seed: None,
-    };
-    let s = sim::record_or_reuse(&opts).with_context(|| {
-        format!(
-            "demo flight from {} into {}",
-            scene.display(),
-            out.display()
-        )
-    })?;
-    print_summary(&s, json)
-}

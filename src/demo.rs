@@ -1,8 +1,16 @@
-//! The stereo demo (`linescout demo --stereo`): calibrate on OpenCV's real sample pairs, check the
-//! rectification and triangulation on the boards themselves, then rectify and triangulate the Aloe pair and
-//! compare with its ground truth. Writes everything under the output folder.
+//! The demos.
 //!
-//! Owns only the demo's orchestration and its files; all geometry comes from `stereo`.
+//! - `linescout demo` ([`run_flight_demo`]): the simulated inspection flight end to end. The built-in
+//!   vehicle simulator replays the flight's tlog onto a real UDP MAVLink link in real time (× `speed`); a
+//!   live `telemetry::Node` receives it; the pipeline runs on the recorded pairs, re-stamped onto the live
+//!   clock, and takes every pose from what arrived over UDP (never from the file); the report is written
+//!   at the landing the link reports (EXTENDED_SYS_STATE → ON_GROUND).
+//! - `linescout demo --stereo` ([`run_stereo_demo`]): calibrate on OpenCV's real sample pairs, check the
+//!   rectification and triangulation on the boards themselves, then rectify and triangulate the Aloe pair
+//!   and compare with its ground truth.
+//!
+//! Owns only the demos' orchestration and their files; geometry comes from `stereo`, the run from
+//! `pipeline`, MAVLink from `telemetry`.
 
 use crate::stereo::{self, CalibrationInput, StereoRig};
 use nalgebra::Point2;
@@ -44,6 +52,14 @@ pub enum DemoError {
         path: PathBuf,
         source: std::io::Error,
     },
+    #[error(transparent)]
+    Pipeline(#[from] crate::pipeline::PipelineError),
+    #[error(transparent)]
+    Telemetry(#[from] crate::telemetry::TelemetryError),
+    #[error(transparent)]
+    Capture(#[from] crate::capture::CaptureError),
+    #[error("demo: {0}")]
+    Invalid(String),
 }
 
 /// Figures the demo measured.
@@ -308,4 +324,282 @@ fn mean(v: &[f64]) -> f64 {
 fn std(v: &[f64]) -> f64 {
     let m = mean(v);
     (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / v.len().max(1) as f64).sqrt()
+}
+
+// ---------------------------------------------------------------------------------------------------
+// The flight demo.
+
+use crate::capture::Pace;
+use crate::pipeline::live::LiveTelemetry;
+use crate::pipeline::replay::{count_overlay_frames, load_flight, standard_sinks, FlightSetup};
+use crate::pipeline::replay::{ReplayOptions, RunHooks};
+use crate::pipeline::source::{ReplaySource, Stamp};
+use crate::pipeline::{DropPolicy, Pipeline, PipelineConfig, RunSummary, TelemetrySource};
+use crate::telemetry::link::{self, Address};
+use crate::telemetry::node::NodeReport;
+use crate::telemetry::tlog::{read_tlog, TlogRecord};
+use crate::telemetry::{host_now_us, Node, NodeConfig};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+#[derive(Debug, Clone)]
+pub struct FlightDemoOptions {
+    /// Recorded flight folder (pairs, manifest, flight.tlog, rig.yml).
+    pub flight: PathBuf,
+    /// Output folder (journal, evidence, overlay frames, report, received.tlog); must not hold a journal.
+    pub out: PathBuf,
+    /// Replay speed of the vehicle simulator and the camera (1 = real time).
+    pub speed: f64,
+    /// UDP port the onboard side listens on (127.0.0.1); `None` picks a free one.
+    pub port: Option<u16>,
+    pub overlay_every: u64,
+    pub queue_len: usize,
+    pub log_every: u64,
+}
+
+impl Default for FlightDemoOptions {
+    fn default() -> Self {
+        Self {
+            flight: PathBuf::from("flight_logs/demo"),
+            out: PathBuf::from("flight_logs/demo/run"),
+            speed: 4.0,
+            port: None,
+            overlay_every: 1,
+            queue_len: 2,
+            log_every: 10,
+        }
+    }
+}
+
+/// What the vehicle simulator sent.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct VehicleStats {
+    pub frames_sent: u64,
+    pub bytes_sent: u64,
+    /// Frames in the tlog (all of them are sent unless stopped early).
+    pub frames_in_tlog: u64,
+    pub wall_s: f64,
+    pub error: Option<String>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct FlightDemoOutcome {
+    pub flight: PathBuf,
+    pub out: PathBuf,
+    /// The UDP link the telemetry came over.
+    pub link: String,
+    pub speed: f64,
+    pub summary: RunSummary,
+    pub vehicle: VehicleStats,
+    /// The onboard node's counters of the UDP link (messages received, loss, heartbeats sent back).
+    pub telemetry: Option<NodeReport>,
+    /// What arrived over UDP, as a tlog.
+    pub received_tlog: PathBuf,
+    pub overlay_frames: usize,
+    pub overlay_dir: PathBuf,
+    pub report_html: Option<PathBuf>,
+    pub journal: PathBuf,
+    pub image_width: u32,
+    pub image_height: u32,
+}
+
+fn free_udp_port() -> Result<u16, DemoError> {
+    let s = std::net::UdpSocket::bind("127.0.0.1:0").map_err(|e| DemoError::Io {
+        path: "udp 127.0.0.1:0".into(),
+        source: e,
+    })?;
+    s.local_addr().map(|a| a.port()).map_err(|e| DemoError::Io {
+        path: "udp 127.0.0.1:0".into(),
+        source: e,
+    })
+}
+
+/// The built-in vehicle simulator: sends the tlog's frames to `addr` at the recorded pace / `speed`,
+/// starting at `start`; drains what comes back (the onboard node's heartbeats). Stops early on `stop`.
+fn vehicle_sim(
+    records: Arc<Vec<TlogRecord>>,
+    addr: Address,
+    speed: f64,
+    start: Instant,
+    stop: Arc<AtomicBool>,
+    sent: Arc<AtomicU64>,
+) -> VehicleStats {
+    let mut st = VehicleStats {
+        frames_in_tlog: records.len() as u64,
+        ..Default::default()
+    };
+    let mut l = match link::open(&addr) {
+        Ok(l) => l,
+        Err(e) => {
+            st.error = Some(e.to_string());
+            return st;
+        }
+    };
+    let t0 = records.first().map_or(0, |r| r.t_us);
+    let mut scratch = [0u8; 2048];
+    for r in records.iter() {
+        let due = Duration::from_secs_f64(r.t_us.saturating_sub(t0) as f64 / 1e6 / speed);
+        loop {
+            if stop.load(Ordering::Acquire) {
+                st.wall_s = start.elapsed().as_secs_f64();
+                return st;
+            }
+            let now = start.elapsed();
+            if now >= due {
+                break;
+            }
+            // Wait by reading: it drains the node's heartbeats and returns at the timeout.
+            let _ = l.read(&mut scratch, (due - now).min(Duration::from_millis(20)));
+        }
+        match l.write(&r.frame.raw) {
+            Ok(_) => {
+                st.frames_sent += 1;
+                st.bytes_sent += r.frame.raw.len() as u64;
+                sent.store(st.frames_sent, Ordering::Relaxed);
+            }
+            Err(e) => {
+                st.error = Some(format!("{addr}: {e}"));
+                break;
+            }
+        }
+    }
+    st.wall_s = start.elapsed().as_secs_f64();
+    st
+}
+
+/// Run the flight demo (see the module doc). `hooks` plugs in the window; `stop` ends it early (cleanly).
+pub fn run_flight_demo(
+    o: &FlightDemoOptions,
+    stop: Arc<AtomicBool>,
+    mut hooks: RunHooks,
+) -> Result<FlightDemoOutcome, DemoError> {
+    if !(o.speed.is_finite() && o.speed > 0.0) {
+        return Err(DemoError::Invalid(format!(
+            "speed {} must be a positive number (1 = real time)",
+            o.speed
+        )));
+    }
+    let FlightSetup {
+        rig,
+        mount,
+        tlog,
+        mut info,
+    } = load_flight(&o.flight, "demo")?;
+    let (records, _) = read_tlog(&tlog)?;
+    if records.is_empty() {
+        return Err(DemoError::Invalid(format!(
+            "{} holds no MAVLink frames: re-record the flight (linescout sim record)",
+            tlog.display()
+        )));
+    }
+    let tlog_t0 = records[0].t_us;
+    let records = Arc::new(records);
+
+    // Onboard side: a live node on UDP, recording what it receives.
+    let port = match o.port {
+        Some(p) => p,
+        None => free_udp_port()?,
+    };
+    let listen = Address::UdpIn(std::net::SocketAddr::from(([127, 0, 0, 1], port)));
+    std::fs::create_dir_all(&o.out).map_err(|e| DemoError::Io {
+        path: o.out.clone(),
+        source: e,
+    })?;
+    if o.out.join(crate::journal::JOURNAL_FILE).exists() {
+        return Err(crate::pipeline::PipelineError::OutputExists {
+            path: o.out.join(crate::journal::JOURNAL_FILE),
+        }
+        .into());
+    }
+    let received_tlog = o.out.join("received.tlog");
+    let mut ncfg = NodeConfig::new(listen.clone());
+    ncfg.record = Some(received_tlog.clone());
+    let node = Node::start(ncfg)?;
+    let live = Arc::new(LiveTelemetry::new(node));
+
+    // Vehicle side: the same instant starts the tlog and the camera clock.
+    let start = Instant::now();
+    let host0_us = host_now_us();
+    let vstop = Arc::new(AtomicBool::new(false));
+    let vdone = Arc::new(AtomicBool::new(false));
+    let sent = Arc::new(AtomicU64::new(0));
+    let target = Address::UdpOut(std::net::SocketAddr::from(([127, 0, 0, 1], port)));
+    let vehicle = {
+        let (records, vstop, vdone, sent) =
+            (records.clone(), vstop.clone(), vdone.clone(), sent.clone());
+        let speed = o.speed;
+        std::thread::Builder::new()
+            .name("vehicle-sim".into())
+            .spawn(move || {
+                let st = vehicle_sim(records, target, speed, start, vstop, sent);
+                vdone.store(true, Ordering::Release);
+                st
+            })
+            .map_err(|e| DemoError::Invalid(format!("cannot start the vehicle simulator: {e}")))?
+    };
+    tracing::info!(link = %listen, speed = o.speed, "vehicle simulator replaying {} onto UDP", tlog.display());
+
+    let end = {
+        let (vdone, live) = (vdone.clone(), live.clone());
+        // The camera stops at the landing (or when the vehicle simulator has sent everything).
+        move || vdone.load(Ordering::Acquire) || live.landing_t_us().is_some()
+    };
+    let source = ReplaySource::open(&o.flight, Pace::Recorded { speed: o.speed })?
+        .clocked(start, tlog_t0, Stamp::Live { host0_us })
+        .wait_at_end_until(Box::new(end));
+    // Live: the window's pause freezes the display only; the source is not told.
+    hooks.pause = None;
+    let ropts = ReplayOptions {
+        overlay_every: o.overlay_every,
+        log_every: o.log_every,
+        ..ReplayOptions::default()
+    };
+    info.t_us = host0_us as i64;
+    let sinks = standard_sinks(&o.out, info, &ropts, &mut hooks)?;
+    let (w, h) = (rig.image_width, rig.image_height);
+    let telemetry: Arc<dyn TelemetrySource> = live.clone();
+    let pipeline = Pipeline {
+        config: PipelineConfig {
+            queue_len: o.queue_len,
+            policy: DropPolicy::DropOldest,
+            mount,
+            ..PipelineConfig::default()
+        },
+        rig: Arc::new(rig),
+        telemetry,
+        sinks,
+        stop: stop.clone(),
+        slow_depth_ms: 0,
+    };
+    let control = hooks
+        .control
+        .take()
+        .unwrap_or_else(crossbeam_channel::never);
+    let run = pipeline.run_with_control(Box::new(source), control);
+    vstop.store(true, Ordering::Release);
+    let vehicle = vehicle.join().unwrap_or_else(|_| VehicleStats {
+        error: Some("vehicle simulator panicked".into()),
+        ..Default::default()
+    });
+    let telemetry = Arc::try_unwrap(live).ok().and_then(LiveTelemetry::finish);
+    let (summary, _sinks) = run?;
+    let overlay_dir = o.out.join("overlay");
+    let html = o.out.join("report").join("report.html");
+    Ok(FlightDemoOutcome {
+        flight: o.flight.clone(),
+        out: o.out.clone(),
+        link: listen.to_string(),
+        speed: o.speed,
+        summary,
+        vehicle,
+        telemetry,
+        received_tlog,
+        overlay_frames: count_overlay_frames(&overlay_dir),
+        overlay_dir,
+        report_html: html.exists().then_some(html),
+        journal: o.out.join(crate::journal::JOURNAL_FILE),
+        image_width: w,
+        image_height: h,
+    })
 }

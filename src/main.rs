@@ -38,8 +38,9 @@ enum Cmd {
     },
     /// Rectify a raw image pair with a rig and write the rectified pair.
     Rectify(RectifyArgs),
-    /// Run the built-in demo: record (or re-use) the simulated inspection flight; `--stereo` runs the
-    /// stereo demo on OpenCV's sample data.
+    /// Run the built-in demo: record (or re-use) the simulated inspection flight, then fly it end to end
+    /// (vehicle simulator → UDP MAVLink → pipeline → window or headless → report at landing); `--stereo`
+    /// runs the stereo demo on OpenCV's sample data.
     Demo(DemoArgs),
     /// MAVLink telemetry: tlog info, replay, live listener.
     Telemetry {
@@ -150,6 +151,8 @@ struct DemoArgs {
     /// Folder of the example rigs.
     #[arg(long, default_value = "calib")]
     calib: PathBuf,
+    #[command(flatten)]
+    run: cmd_pipe::DemoRunArgs,
     #[arg(long)]
     json: bool,
 }
@@ -332,7 +335,8 @@ fn report(dir: PathBuf, out: Option<PathBuf>, json: bool) -> Result<()> {
 
 fn demo(a: DemoArgs) -> Result<()> {
     if !a.stereo {
-        return cmd_sim::flight_demo(a.scene, a.flight_out, a.scale, a.json);
+        // Record (or re-use) the flight, then fly it: vehicle simulator → UDP → pipeline → report.
+        return cmd_pipe::demo(&a.scene, &a.flight_out, a.scale, &a.run, a.json);
     }
     let r = linescout::demo::run_stereo_demo(&a.out, &a.calib)?;
     if a.json {

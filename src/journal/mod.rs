@@ -136,6 +136,9 @@ pub enum Record {
         lat_deg: Option<f64>,
         lon_deg: Option<f64>,
         alt_m: Option<f64>,
+        /// Evidence image (relative to the flight folder), e.g. the frame the operator saw.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        evidence: Option<String>,
     },
     /// Periodic data quality.
     Quality {

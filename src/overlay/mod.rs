@@ -17,7 +17,9 @@
 //! │ telemetry strip + health      │ located insulators ± σ        │
 //! └───────────────────────────────┴───────────────────────────────┘
 //! ```
-//! Not built yet: the eframe window, RTP/H.264 and MJPEG streams, the MAVLink camera protocol.
+//! The pilot window (`window`, eframe) is one of the [`VideoOut`]s. What the frame shows is chosen by a
+//! shared [`LayerMask`] (the window's toggles): it is one channel, so a toggle changes every output (window,
+//! streams, the frames on disk) from the next composed frame on. The alarm banner is never hidden.
 
 use crate::journal::Finding;
 use crate::pipeline::{Alarm, FrameResult, Health, PipelineError, Sink};
@@ -26,7 +28,10 @@ use opencv::imgcodecs;
 use opencv::imgproc;
 use opencv::prelude::*;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU32, Ordering};
 use std::sync::Arc;
+
+pub mod window;
 
 pub const WIDTH: i32 = 1280;
 pub const HEIGHT: i32 = 720;
@@ -137,8 +142,69 @@ fn colour_map(
     Ok(out)
 }
 
+/// Which parts of the composited frame are drawn (bit set). The alarm banner and the frame label always are.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub struct Layers(pub u32);
+
+impl Layers {
+    /// Insulator boxes, IDs and ranges on the left view.
+    pub const BOXES: u32 = 1;
+    /// Right view, depth and saliency thumbnails.
+    pub const THUMBNAILS: u32 = 2;
+    /// Telemetry strip (altitude, speed, heading, GPS, battery, link).
+    pub const TELEMETRY: u32 = 4;
+    /// The list of located insulators.
+    pub const FINDINGS: u32 = 8;
+    pub const MINIMAP: u32 = 16;
+    /// Pipeline health (fps, latency, drops, per-stage ms).
+    pub const HEALTH: u32 = 32;
+    pub const ALL: Layers = Layers(63);
+    /// (bit, name) of every layer, in the order the window lists them.
+    pub const NAMES: [(u32, &'static str); 6] = [
+        (Self::BOXES, "boxes/IDs"),
+        (Self::THUMBNAILS, "thumbnails"),
+        (Self::TELEMETRY, "telemetry"),
+        (Self::FINDINGS, "findings"),
+        (Self::MINIMAP, "mini-map"),
+        (Self::HEALTH, "health"),
+    ];
+    pub fn has(self, bit: u32) -> bool {
+        self.0 & bit != 0
+    }
+}
+
+impl Default for Layers {
+    fn default() -> Self {
+        Self::ALL
+    }
+}
+
+/// The layer set shared between the window (writes) and the overlay sink (reads once per frame): an atomic,
+/// so neither ever waits on the other.
+#[derive(Debug, Clone)]
+pub struct LayerMask(Arc<AtomicU32>);
+
+impl Default for LayerMask {
+    fn default() -> Self {
+        Self(Arc::new(AtomicU32::new(Layers::ALL.0)))
+    }
+}
+
+impl LayerMask {
+    pub fn get(&self) -> Layers {
+        Layers(self.0.load(Ordering::Relaxed))
+    }
+    pub fn set(&self, l: Layers) {
+        self.0.store(l.0, Ordering::Relaxed);
+    }
+    pub fn toggle(&self, bit: u32) {
+        self.0.fetch_xor(bit, Ordering::Relaxed);
+    }
+}
+
 /// What one overlay frame shows besides the frame result.
 pub struct OverlayState<'a> {
+    pub layers: Layers,
     pub health: Option<&'a Health>,
     /// Track so far, (lat, lon).
     pub track: &'a [(f64, f64)],
@@ -161,7 +227,13 @@ pub fn compose(r: &FrameResult, st: &OverlayState) -> Result<Mat, opencv::Error>
 
     // Left view with the insulator boxes.
     let (s, x0, y0) = place(&mut img, r.left_rect(), Rect::new(0, 0, MAIN_W, MAIN_H))?;
-    for ins in &r.insulators {
+    let layers = st.layers;
+    let boxes: &[crate::pipeline::LocatedInsulator] = if layers.has(Layers::BOXES) {
+        &r.insulators
+    } else {
+        &[]
+    };
+    for ins in boxes {
         let b = ins.aabb_px;
         let p = |x: f32, y: f32| {
             Point::new(
@@ -213,39 +285,43 @@ pub fn compose(r: &FrameResult, st: &OverlayState) -> Result<Mat, opencv::Error>
 
     // Side column: right view, depth, saliency, mini-map.
     let side = |i: i32| Rect::new(MAIN_W + 2, i * THUMB_H + 2, SIDE_W - 4, THUMB_H - 4);
-    place(&mut img, r.right_rect(), side(0))?;
-    text(&mut img, "right", MAIN_W + 6, 16, 0.45, yellow)?;
-    let depth = colour_map(r.disparity(), imgproc::COLORMAP_JET, None)?;
-    place(&mut img, &depth, side(1))?;
-    text(
-        &mut img,
-        "depth (disparity)",
-        MAIN_W + 6,
-        THUMB_H + 16,
-        0.45,
-        yellow,
-    )?;
-    let sal = colour_map(
-        &r.work.saliency,
-        imgproc::COLORMAP_INFERNO,
-        Some((0.0, 1.0)),
-    )?;
-    place(&mut img, &sal, side(2))?;
-    text(
-        &mut img,
-        "saliency",
-        MAIN_W + 6,
-        2 * THUMB_H + 16,
-        0.45,
-        yellow,
-    )?;
+    if layers.has(Layers::THUMBNAILS) {
+        place(&mut img, r.right_rect(), side(0))?;
+        text(&mut img, "right", MAIN_W + 6, 16, 0.45, yellow)?;
+        let depth = colour_map(r.disparity(), imgproc::COLORMAP_JET, None)?;
+        place(&mut img, &depth, side(1))?;
+        text(
+            &mut img,
+            "depth (disparity)",
+            MAIN_W + 6,
+            THUMB_H + 16,
+            0.45,
+            yellow,
+        )?;
+        let sal = colour_map(
+            &r.work.saliency,
+            imgproc::COLORMAP_INFERNO,
+            Some((0.0, 1.0)),
+        )?;
+        place(&mut img, &sal, side(2))?;
+        text(
+            &mut img,
+            "saliency",
+            MAIN_W + 6,
+            2 * THUMB_H + 16,
+            0.45,
+            yellow,
+        )?;
+    }
     let map_area = Rect::new(
         MAIN_W + 2,
         3 * THUMB_H + 2,
         SIDE_W - 4,
         MAIN_H - 3 * THUMB_H - 4,
     );
-    mini_map(&mut img, map_area, st, &r.telemetry)?;
+    if layers.has(Layers::MINIMAP) {
+        mini_map(&mut img, map_area, st, &r.telemetry)?;
+    }
 
     // Bottom strip: telemetry and health (left), located insulators (right).
     let t = &r.telemetry;
@@ -269,9 +345,11 @@ pub fn compose(r: &FrameResult, st: &OverlayState) -> Result<Mat, opencv::Error>
             .unwrap_or("--".into()),
         100.0 * t.link_loss,
     );
-    text(&mut img, &l1, 8, y, 0.45, white)?;
-    text(&mut img, &l2, 8, y + 22, 0.45, white)?;
-    if let Some(h) = st.health {
+    if layers.has(Layers::TELEMETRY) {
+        text(&mut img, &l1, 8, y, 0.45, white)?;
+        text(&mut img, &l2, 8, y + 22, 0.45, white)?;
+    }
+    if let (Some(h), true) = (st.health, layers.has(Layers::HEALTH)) {
         let stages: Vec<String> = h
             .stage_ms
             .iter()
@@ -292,20 +370,22 @@ pub fn compose(r: &FrameResult, st: &OverlayState) -> Result<Mat, opencv::Error>
         )?;
     }
     let fx = 640;
-    text(
-        &mut img,
-        &format!("located insulators: {}", st.findings.len()),
-        fx,
-        y,
-        0.45,
-        yellow,
-    )?;
-    for (i, f) in st.findings.iter().rev().take(3).enumerate() {
-        let l = format!(
-            "{} {:.6} {:.6} {:.1}m +-{:.1}/{:.1}m n={}",
-            f.id, f.lat_deg, f.lon_deg, f.alt_m, f.sigma_h_m, f.sigma_v_m, f.sightings
-        );
-        text(&mut img, &l, fx, y + 22 * (i as i32 + 1), 0.42, white)?;
+    if layers.has(Layers::FINDINGS) {
+        text(
+            &mut img,
+            &format!("located insulators: {}", st.findings.len()),
+            fx,
+            y,
+            0.45,
+            yellow,
+        )?;
+        for (i, f) in st.findings.iter().rev().take(3).enumerate() {
+            let l = format!(
+                "{} {:.6} {:.6} {:.1}m +-{:.1}/{:.1}m n={}",
+                f.id, f.lat_deg, f.lon_deg, f.alt_m, f.sigma_h_m, f.sigma_v_m, f.sightings
+            );
+            text(&mut img, &l, fx, y + 22 * (i as i32 + 1), 0.42, white)?;
+        }
     }
     imgproc::line(
         &mut img,
@@ -437,6 +517,9 @@ pub struct OverlaySink {
     alarm: Option<Alarm>,
     /// Show an alarm this long after it was raised (flight time).
     alarm_hold_us: u64,
+    layers: LayerMask,
+    /// Write the frames to `dir` (off: compose for the video outputs only).
+    disk: bool,
     pub written: Vec<PathBuf>,
     pub compose_ms: Vec<f64>,
 }
@@ -457,6 +540,8 @@ impl OverlaySink {
             health: None,
             alarm: None,
             alarm_hold_us: 10_000_000,
+            layers: LayerMask::default(),
+            disk: true,
             written: Vec::new(),
             compose_ms: Vec::new(),
         })
@@ -467,6 +552,16 @@ impl OverlaySink {
     /// Write PNG instead of JPEG.
     pub fn png(mut self) -> Self {
         self.ext = "png";
+        self
+    }
+    /// Compose for the video outputs only; write nothing to disk.
+    pub fn no_disk(mut self) -> Self {
+        self.disk = false;
+        self
+    }
+    /// Read the layers to draw from `m` (shared with the window's toggles).
+    pub fn with_layers(mut self, m: LayerMask) -> Self {
+        self.layers = m;
         self
     }
     /// Also send every composed frame to `out` (window, stream).
@@ -490,7 +585,15 @@ impl Sink for OverlaySink {
     }
     fn on_frame_result(&mut self, r: &FrameResult) -> Result<(), PipelineError> {
         if let (Some(la), Some(lo)) = (r.telemetry.lat_deg, r.telemetry.lon_deg) {
-            self.track.push((la, lo));
+            // One point per metre moved: the track grows with the distance flown, not with flight time
+            // (a hovering hour must not grow memory).
+            let moved = self.track.last().is_none_or(|&(pla, plo)| {
+                let (mlat, mlon) = crate::journal::metres_per_degree(la);
+                ((la - pla) * mlat).hypot((lo - plo) * mlon) >= 1.0
+            });
+            if moved {
+                self.track.push((la, lo));
+            }
         }
         self.seen += 1;
         if (self.seen - 1) % self.every != 0 {
@@ -502,6 +605,7 @@ impl Sink for OverlaySink {
             .as_ref()
             .filter(|a| r.t_us <= a.t_us + self.alarm_hold_us);
         let st = OverlayState {
+            layers: self.layers.get(),
             health: self.health.as_ref(),
             track: &self.track,
             findings: &r.findings,
@@ -513,6 +617,10 @@ impl Sink for OverlaySink {
             if let Err(e) = o.push(&img, r.index, r.t_us) {
                 tracing::warn!(output = o.name(), "video output failed: {e}");
             }
+        }
+        if !self.disk {
+            self.compose_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+            return Ok(());
         }
         let path = self.dir.join(format!("{:06}.{}", r.index, self.ext));
         let mut buf = Vector::<u8>::new();

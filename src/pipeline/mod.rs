@@ -11,10 +11,14 @@
 //! `detect::InsulatorDetector::detect` does saliency and the skeleton search in one call, so they share
 //! one thread. See `docs/pipeline.md`.
 
+pub mod control;
+pub mod live;
 pub mod replay;
 pub mod sink;
+pub mod source;
 pub mod telemetry;
 
+pub use control::{Control, OperatorMark};
 pub use sink::{JournalSink, LogSink, Sink};
 pub use telemetry::{ReplayTelemetry, TelemetrySource, TelemetryStrip};
 
@@ -342,6 +346,8 @@ pub struct RunSummary {
     pub landing_t_us: Option<u64>,
     pub stop_reason: String,
     pub sink_errors: usize,
+    /// Operator marks journalled (window `M`).
+    pub marks: usize,
 }
 
 struct Shared {
@@ -614,6 +620,8 @@ impl Stages {
 /// The output stage: calls every sink, keeps the run's counts.
 struct Output {
     sinks: Vec<Box<dyn Sink>>,
+    telemetry: Arc<dyn TelemetrySource>,
+    marks: usize,
     landing: Option<u64>,
     landed_done: bool,
     processed: u64,
@@ -629,10 +637,12 @@ struct Output {
 }
 
 impl Output {
-    fn new(sinks: Vec<Box<dyn Sink>>, landing: Option<u64>) -> Self {
+    fn new(sinks: Vec<Box<dyn Sink>>, telemetry: Arc<dyn TelemetrySource>) -> Self {
         Self {
             sinks,
-            landing,
+            landing: telemetry.landing_t_us(),
+            telemetry,
+            marks: 0,
             landed_done: false,
             processed: 0,
             last_t_us: 0,
@@ -652,6 +662,40 @@ impl Output {
             if let Err(e) = f(s.as_mut()) {
                 self.sink_errors += 1;
                 tracing::error!(sink = s.name(), "sink failed: {e}");
+            }
+        }
+    }
+
+    /// A request from the window: turned into sink calls on this (the output) thread, in order with the frames.
+    fn control(&mut self, c: Control) {
+        match c {
+            Control::Mark {
+                frame_index,
+                t_us,
+                frame,
+            } => {
+                let (lat, lon, alt, pose_error) = match self.telemetry.pose_at_host_us(t_us) {
+                    Ok(p) => (
+                        Some(p.position.lat_deg),
+                        Some(p.position.lon_deg),
+                        Some(p.position.alt_m),
+                        None,
+                    ),
+                    Err(e) => (None, None, None, Some(e.to_string())),
+                };
+                self.marks += 1;
+                let m = OperatorMark {
+                    n: self.marks,
+                    frame_index,
+                    t_us,
+                    lat_deg: lat,
+                    lon_deg: lon,
+                    alt_m: alt,
+                    pose_error,
+                    frame,
+                };
+                tracing::info!(frame = frame_index, lat = ?m.lat_deg, lon = ?m.lon_deg, "operator mark");
+                self.call(|s| s.on_mark(&m));
             }
         }
     }
@@ -712,6 +756,10 @@ impl Output {
         };
         self.call(|s| s.on_health(&health));
         self.call(|s| s.on_frame_result(r));
+        // A live link learns of the landing while flying: ask again until one is known.
+        if self.landing.is_none() {
+            self.landing = self.telemetry.landing_t_us();
+        }
         if let (Some(tl), false) = (self.landing, self.landed_done) {
             if r.t_us >= tl {
                 self.landed_done = true;
@@ -736,6 +784,19 @@ impl Output {
         } else {
             "end of recording"
         };
+        // A live link saw the landing after the last frame (the camera stops before the wheels touch):
+        // it still closes the flight as a landing. A recording's landing beyond the frames does not.
+        if self.landing.is_none() {
+            self.landing = self.telemetry.landing_t_us();
+        }
+        if let (Some(tl), false, true) = (
+            self.landing,
+            self.landed_done,
+            self.telemetry.landing_has_happened(),
+        ) {
+            self.landed_done = true;
+            self.call(|s| s.on_landing(tl));
+        }
         let last = self.last_t_us;
         self.call(|s| s.finish(stop_reason, last));
         let dropped_per_link: Vec<u64> = shared
@@ -775,6 +836,7 @@ impl Output {
             landing_t_us: self.landing,
             stop_reason: stop_reason.into(),
             sink_errors: self.sink_errors,
+            marks: self.marks,
         };
         (summary, self.sinks)
     }
@@ -851,7 +913,17 @@ impl Pipeline {
     /// error is logged and counted and the pipeline goes on (a full disk must not lose the frames in flight).
     pub fn run(
         self,
+        source: Box<dyn StereoSource>,
+    ) -> Result<(RunSummary, Vec<Box<dyn Sink>>), PipelineError> {
+        self.run_with_control(source, crossbeam_channel::never())
+    }
+
+    /// [`Pipeline::run`], also serving the window's requests (`control`: operator marks) on the output
+    /// thread, between frames and while none arrive (a paused replay still takes marks).
+    pub fn run_with_control(
+        self,
         mut source: Box<dyn StereoSource>,
+        control: Receiver<Control>,
     ) -> Result<(RunSummary, Vec<Box<dyn Sink>>), PipelineError> {
         let t_start = Instant::now();
         let (stages, sinks, stop, config) = self.parts()?;
@@ -941,8 +1013,26 @@ impl Pipeline {
             })?
         };
 
-        let mut out = Output::new(sinks, stages.telemetry.landing_t_us());
-        for r in r3 {
+        let mut out = Output::new(sinks, stages.telemetry.clone());
+        let mut ctl = control;
+        loop {
+            let mut closed = false;
+            let r = crossbeam_channel::select! {
+                recv(r3) -> r => Some(r),
+                recv(ctl) -> m => {
+                    match m {
+                        Ok(m) => out.control(m),
+                        Err(_) => closed = true,
+                    }
+                    None
+                }
+            };
+            if closed {
+                // The window is gone: frames only from now on.
+                ctl = crossbeam_channel::never();
+            }
+            let Some(r) = r else { continue };
+            let Ok(r) = r else { break };
             while let Ok((idx, evs, als)) = ev_rx.try_recv() {
                 out.events(&evs, &als);
                 if idx >= r.index {
@@ -951,6 +1041,10 @@ impl Pipeline {
             }
             let q = vec![probe.0.len(), probe.1.len(), probe.2.len(), probe.3.len()];
             out.frame(&r, &shared, q);
+        }
+        // Marks sent while the last frames drained.
+        while let Ok(m) = ctl.try_recv() {
+            out.control(m);
         }
         for (_, evs, als) in ev_rx.iter() {
             out.events(&evs, &als);
@@ -987,7 +1081,7 @@ impl Pipeline {
             skipped: AtomicU64::new(0),
             dropped: (0..4).map(|_| Arc::new(AtomicU64::new(0))).collect(),
         };
-        let mut out = Output::new(sinks, stages.telemetry.landing_t_us());
+        let mut out = Output::new(sinks, stages.telemetry.clone());
         let mut ps = PositionState::default();
         let (mut ld, mut lde, mut lp) = (Vec::new(), Vec::new(), Vec::new());
         while !stop.load(Ordering::Acquire) {

@@ -1,15 +1,18 @@
 //! Replay of a recorded flight folder through the pipeline, with the journal, log and overlay sinks; the
 //! outputs go to a separate folder (default `<flight>/run/`), the recording itself is only read.
 
+use super::source::ReplaySource;
 use super::{
-    DropPolicy, JournalSink, LogSink, Pipeline, PipelineConfig, PipelineError, ReplayTelemetry,
-    RunSummary, Sink,
+    Control, DropPolicy, JournalSink, LogSink, Pipeline, PipelineConfig, PipelineError,
+    ReplayTelemetry, RunSummary, Sink, TelemetrySource, TelemetryStrip,
 };
-use crate::capture::{FlightFolder, Pace};
-use crate::geo::MountConfig;
+use crate::capture::{Pace, StereoSource};
+use crate::geo::{MountConfig, UavPose};
 use crate::journal::FlightInfo;
-use crate::overlay::OverlaySink;
+use crate::overlay::{LayerMask, OverlaySink, VideoOut};
 use crate::stereo::StereoRig;
+use crate::telemetry::PoseError;
+use crossbeam_channel::Receiver;
 use nalgebra::Vector3;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -33,6 +36,8 @@ pub struct ReplayOptions {
     pub overlay_png: bool,
     /// Run the stages back to back on one thread (the benchmark's peer) instead of one thread each.
     pub sequential: bool,
+    /// Play the recording this many times back to back (soak runs; telemetry wraps around with it).
+    pub loops: u32,
 }
 
 impl Default for ReplayOptions {
@@ -47,6 +52,7 @@ impl Default for ReplayOptions {
             log_every: 10,
             overlay_png: false,
             sequential: false,
+            loops: 1,
         }
     }
 }
@@ -74,12 +80,29 @@ fn json(path: &Path) -> Result<serde_json::Value, PipelineError> {
     })
 }
 
-/// Replay `flight` (manifest.json, left/, right/, flight.tlog, rig.yml[, ground_truth.json]).
-pub fn replay(
-    flight: &Path,
-    opts: &ReplayOptions,
-    stop: Arc<AtomicBool>,
-) -> Result<ReplayOutcome, PipelineError> {
+/// What the window (or another front end) plugs into a run; all optional.
+#[derive(Default)]
+pub struct RunHooks {
+    /// Extra outputs of the composited frame (the window, streams).
+    pub video: Vec<Box<dyn VideoOut>>,
+    /// Layers to draw (shared with the window's toggles).
+    pub layers: Option<LayerMask>,
+    /// A replay holds while this is set.
+    pub pause: Option<Arc<AtomicBool>>,
+    /// Operator requests (marks).
+    pub control: Option<Receiver<Control>>,
+}
+
+/// A recorded flight's fixed parts: rig, mount, tlog, journal header.
+pub struct FlightSetup {
+    pub rig: StereoRig,
+    pub mount: MountConfig,
+    pub tlog: PathBuf,
+    pub info: FlightInfo,
+}
+
+/// Read a flight folder's manifest, rig and mount.
+pub fn load_flight(flight: &Path, software: &str) -> Result<FlightSetup, PipelineError> {
     let manifest = json(&flight.join("manifest.json"))?;
     let rel = |k: &str, d: &str| flight.join(manifest.get(k).and_then(|v| v.as_str()).unwrap_or(d));
     let rig = StereoRig::load(&rel("rig", "rig.yml"))?;
@@ -94,22 +117,31 @@ pub fn replay(
         cam_in_gimbal_m: Vector3::new(0.0, -0.5 * rig.baseline_m(), 0.0),
         ..MountConfig::default()
     };
-    let telemetry = ReplayTelemetry::from_tlog(&rel("tlog", "flight.tlog"))?;
-    let source = FlightFolder::open(flight, opts.pace)?;
-    let (w, h) = (rig.image_width, rig.image_height);
-    let out = opts.out.clone().unwrap_or_else(|| flight.join("run"));
-    let t0 = source.stamps_us().first().copied().unwrap_or(0);
     let info = FlightInfo {
         flight: flight
             .file_name()
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default(),
-        t_us: t0 as i64,
-        software: format!("linescout {} replay", env!("CARGO_PKG_VERSION")),
+        software: format!("linescout {} {software}", env!("CARGO_PKG_VERSION")),
         rig_file: Some(rel("rig", "rig.yml").display().to_string()),
         ..FlightInfo::default()
     };
-    let journal = JournalSink::create(&out, info)?;
+    Ok(FlightSetup {
+        rig,
+        mount,
+        tlog: rel("tlog", "flight.tlog"),
+        info,
+    })
+}
+
+/// The standard sinks of a run: log, journal (a NEW one in `out`), overlay (+ the hooks' video outputs).
+pub fn standard_sinks(
+    out: &Path,
+    info: FlightInfo,
+    opts: &ReplayOptions,
+    hooks: &mut RunHooks,
+) -> Result<Vec<Box<dyn Sink>>, PipelineError> {
+    let journal = JournalSink::create(out, info)?;
     let overlay_dir = out.join("overlay");
     let mut sinks: Vec<Box<dyn Sink>> = vec![
         Box::new(LogSink {
@@ -117,10 +149,97 @@ pub fn replay(
         }),
         Box::new(journal),
     ];
-    if opts.overlay_every > 0 {
-        let o = OverlaySink::new(&overlay_dir, opts.overlay_every)?;
+    let video = std::mem::take(&mut hooks.video);
+    if opts.overlay_every > 0 || !video.is_empty() {
+        // With no disk copy wanted but a window to feed, compose every frame and write none to disk.
+        let mut o = OverlaySink::new(&overlay_dir, opts.overlay_every.max(1))?;
+        if opts.overlay_every == 0 {
+            o = o.no_disk();
+        }
+        if let Some(l) = hooks.layers.clone() {
+            o = o.with_layers(l);
+        }
+        for v in video {
+            o = o.with_output(v);
+        }
         sinks.push(Box::new(if opts.overlay_png { o.png() } else { o }));
     }
+    Ok(sinks)
+}
+
+/// A recording played `loops` times: frame instants past the first loop map back into the recording.
+pub struct LoopedTelemetry {
+    inner: ReplayTelemetry,
+    first_us: u64,
+    span_us: u64,
+}
+
+impl LoopedTelemetry {
+    fn map(&self, t: u64) -> u64 {
+        if t < self.first_us || self.span_us == 0 {
+            return t;
+        }
+        self.first_us + (t - self.first_us) % self.span_us
+    }
+}
+
+impl TelemetrySource for LoopedTelemetry {
+    fn pose_at_host_us(&self, t_us: u64) -> Result<UavPose, PoseError> {
+        self.inner.pose_at_host_us(self.map(t_us))
+    }
+    fn strip_at(&self, t_us: u64) -> TelemetryStrip {
+        let mut s = self.inner.strip_at(self.map(t_us));
+        s.t_us = t_us;
+        s
+    }
+    /// A looped recording lands once per loop; the run is closed at its end instead.
+    fn landing_t_us(&self) -> Option<u64> {
+        None
+    }
+}
+
+/// Replay `flight` (manifest.json, left/, right/, flight.tlog, rig.yml[, ground_truth.json]).
+pub fn replay(
+    flight: &Path,
+    opts: &ReplayOptions,
+    stop: Arc<AtomicBool>,
+) -> Result<ReplayOutcome, PipelineError> {
+    replay_with(flight, opts, stop, RunHooks::default())
+}
+
+/// [`replay`] with a front end plugged in (window, pause, marks).
+pub fn replay_with(
+    flight: &Path,
+    opts: &ReplayOptions,
+    stop: Arc<AtomicBool>,
+    mut hooks: RunHooks,
+) -> Result<ReplayOutcome, PipelineError> {
+    let FlightSetup {
+        rig,
+        mount,
+        tlog,
+        mut info,
+    } = load_flight(flight, "replay")?;
+    let replay_tlm = ReplayTelemetry::from_tlog(&tlog)?;
+    let mut source = ReplaySource::open(flight, opts.pace)?.looped(opts.loops);
+    if let Some(p) = hooks.pause.clone() {
+        source = source.pausable(p);
+    }
+    let telemetry: Arc<dyn TelemetrySource> = if opts.loops > 1 {
+        let (span_us, first_us) = source.loop_span_us();
+        Arc::new(LoopedTelemetry {
+            inner: replay_tlm,
+            first_us,
+            span_us,
+        })
+    } else {
+        Arc::new(replay_tlm)
+    };
+    let (w, h) = (rig.image_width, rig.image_height);
+    let out = opts.out.clone().unwrap_or_else(|| flight.join("run"));
+    info.t_us = source.stamps_us().first().copied().unwrap_or(0) as i64;
+    let overlay_dir = out.join("overlay");
+    let sinks = standard_sinks(&out, info, opts, &mut hooks)?;
     let pipeline = Pipeline {
         config: PipelineConfig {
             queue_len: opts.queue_len,
@@ -129,27 +248,21 @@ pub fn replay(
             ..PipelineConfig::default()
         },
         rig: Arc::new(rig),
-        telemetry: Arc::new(telemetry),
+        telemetry,
         sinks,
         stop,
         slow_depth_ms: opts.slow_depth_ms,
     };
+    let source: Box<dyn StereoSource> = Box::new(source);
     let (summary, _sinks) = if opts.sequential {
-        pipeline.run_sequential(Box::new(source))?
+        pipeline.run_sequential(source)?
     } else {
-        pipeline.run(Box::new(source))?
+        match hooks.control {
+            Some(c) => pipeline.run_with_control(source, c)?,
+            None => pipeline.run(source)?,
+        }
     };
-    let overlay_frames = std::fs::read_dir(&overlay_dir)
-        .map(|d| {
-            d.filter_map(|e| e.ok())
-                .filter(|e| {
-                    e.path()
-                        .extension()
-                        .is_some_and(|x| x == "jpg" || x == "png")
-                })
-                .count()
-        })
-        .unwrap_or(0);
+    let overlay_frames = count_overlay_frames(&overlay_dir);
     let html = out.join("report").join("report.html");
     Ok(ReplayOutcome {
         journal: out.join(crate::journal::JOURNAL_FILE),
@@ -161,4 +274,19 @@ pub fn replay(
         image_width: w,
         image_height: h,
     })
+}
+
+/// Overlay frames written to `dir` (JPEG or PNG).
+pub fn count_overlay_frames(dir: &Path) -> usize {
+    std::fs::read_dir(dir)
+        .map(|d| {
+            d.filter_map(|e| e.ok())
+                .filter(|e| {
+                    e.path()
+                        .extension()
+                        .is_some_and(|x| x == "jpg" || x == "png")
+                })
+                .count()
+        })
+        .unwrap_or(0)
 }

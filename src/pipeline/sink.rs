@@ -33,6 +33,10 @@ pub trait Sink: Send {
     fn on_landing(&mut self, _t_us: u64) -> Result<(), PipelineError> {
         Ok(())
     }
+    /// The operator marked something by hand (window key `M`): the pose at the shown frame and that frame.
+    fn on_mark(&mut self, _m: &super::OperatorMark) -> Result<(), PipelineError> {
+        Ok(())
+    }
     /// The pipeline stopped (end of stream or a stop request). Called once, last.
     fn finish(&mut self, _reason: &str, _t_us: u64) -> Result<(), PipelineError> {
         Ok(())
@@ -185,6 +189,43 @@ impl Sink for JournalSink {
             dropped_frames: h.dropped,
         };
         self.journal()?.append(&r)?;
+        Ok(())
+    }
+
+    fn on_mark(&mut self, m: &super::OperatorMark) -> Result<(), PipelineError> {
+        let mut evidence = None;
+        if let Some(frame) = m.frame.as_ref().filter(|f| !f.empty()) {
+            let mut buf = Vector::<u8>::new();
+            imgcodecs::imencode(".jpg", &**frame, &mut buf, &Vector::new())?;
+            let gps = match (m.lat_deg, m.lon_deg, m.alt_m) {
+                (Some(lat_deg), Some(lon_deg), Some(alt_m)) => Some(GpsTag {
+                    lat_deg,
+                    lon_deg,
+                    alt_m,
+                    t_us: m.t_us as i64,
+                }),
+                _ => None,
+            };
+            let stem = format!("mark{}_f{}", m.n, m.frame_index);
+            evidence = Some(self.journal()?.write_evidence(&stem, buf.as_slice(), gps)?);
+        }
+        let text = match &m.pose_error {
+            None => format!("operator mark {} at frame {}", m.n, m.frame_index),
+            Some(e) => format!(
+                "operator mark {} at frame {} (no pose: {e})",
+                m.n, m.frame_index
+            ),
+        };
+        self.journal()?.append(&Record::Mark {
+            t_us: m.t_us as i64,
+            text,
+            lat_deg: m.lat_deg,
+            lon_deg: m.lon_deg,
+            alt_m: m.alt_m,
+            evidence,
+        })?;
+        // A mark is the operator's word: make it durable now, not at the next flush.
+        self.journal()?.sync()?;
         Ok(())
     }
 

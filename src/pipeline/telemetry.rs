@@ -40,6 +40,11 @@ pub trait TelemetrySource: Send + Sync {
     fn strip_at(&self, t_us: u64) -> TelemetryStrip;
     /// Host instant of the landing (ON_GROUND after in-air), if one was seen.
     fn landing_t_us(&self) -> Option<u64>;
+    /// True when the landing has actually happened (a live link reported it), as opposed to one a
+    /// recording holds beyond the frames: only then does it close the flight after the last frame.
+    fn landing_has_happened(&self) -> bool {
+        false
+    }
 }
 
 /// A recorded flight's tlog, precomputed.
