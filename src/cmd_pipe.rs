@@ -421,6 +421,9 @@ pub fn bench_pipeline(a: BenchPipelineArgs) -> Result<()> {
 /// `linescout demo`'s run options (the flight itself is recorded or re-used by `sim`).
 #[derive(Args, Clone)]
 pub struct DemoRunArgs {
+    /// Fly this recorded flight folder as it is, instead of recording or re-using --flight-out.
+    #[arg(long)]
+    pub flight: Option<PathBuf>,
     /// Speed of the vehicle simulator and the camera replay (1 = real time: ≈ 170 s for the demo flight).
     #[arg(long, default_value_t = 4.0)]
     pub speed: f64,
@@ -439,6 +442,15 @@ pub struct DemoRunArgs {
 
 /// `linescout demo`: record (or re-use) the simulated flight, then fly it end to end.
 pub fn demo(scene: &Path, flight: &Path, scale: f64, a: &DemoRunArgs, json: bool) -> Result<()> {
+    if let Some(f) = &a.flight {
+        if !f.join("manifest.json").exists() {
+            bail!(
+                "{}: no manifest.json; give a recorded flight folder (see `linescout sim record`)",
+                f.display()
+            );
+        }
+        return flight_demo(f, a, json);
+    }
     let rec = linescout::sim::record_or_reuse(&linescout::sim::RecordOptions {
         scene: scene.to_path_buf(),
         out: flight.to_path_buf(),
@@ -543,8 +555,8 @@ pub fn flight_demo(flight: &Path, a: &DemoRunArgs, json: bool) -> Result<()> {
         s.captured, s.processed, s.dropped, s.dropped_per_link, s.failed, s.fps
     );
     println!(
-        "  {} detections, {} located sightings, {} findings, {} alarms, {} operator marks",
-        s.detections, s.sightings, s.findings, s.alarms, s.marks
+        "  {} of {} processed frames had a pose from the link; {} detections, {} located sightings, {} findings, {} alarms, {} operator marks",
+        s.frames_with_pose, s.processed, s.detections, s.sightings, s.findings, s.alarms, s.marks
     );
     stage_table(s);
     println!(

@@ -518,6 +518,8 @@ pub struct OverlaySink {
     /// Show an alarm this long after it was raised (flight time).
     alarm_hold_us: u64,
     layers: LayerMask,
+    /// The last frame result, for a redraw when the layers change.
+    last: Option<FrameResult>,
     /// Write the frames to `dir` (off: compose for the video outputs only).
     disk: bool,
     pub written: Vec<PathBuf>,
@@ -541,6 +543,7 @@ impl OverlaySink {
             alarm: None,
             alarm_hold_us: 10_000_000,
             layers: LayerMask::default(),
+            last: None,
             disk: true,
             written: Vec::new(),
             compose_ms: Vec::new(),
@@ -571,35 +574,9 @@ impl OverlaySink {
     }
 }
 
-impl Sink for OverlaySink {
-    fn name(&self) -> &'static str {
-        "overlay"
-    }
-    fn on_alarm(&mut self, a: &Alarm) -> Result<(), PipelineError> {
-        self.alarm = Some(a.clone());
-        Ok(())
-    }
-    fn on_health(&mut self, h: &Health) -> Result<(), PipelineError> {
-        self.health = Some(h.clone());
-        Ok(())
-    }
-    fn on_frame_result(&mut self, r: &FrameResult) -> Result<(), PipelineError> {
-        if let (Some(la), Some(lo)) = (r.telemetry.lat_deg, r.telemetry.lon_deg) {
-            // One point per metre moved: the track grows with the distance flown, not with flight time
-            // (a hovering hour must not grow memory).
-            let moved = self.track.last().is_none_or(|&(pla, plo)| {
-                let (mlat, mlon) = crate::journal::metres_per_degree(la);
-                ((la - pla) * mlat).hypot((lo - plo) * mlon) >= 1.0
-            });
-            if moved {
-                self.track.push((la, lo));
-            }
-        }
-        self.seen += 1;
-        if (self.seen - 1) % self.every != 0 {
-            return Ok(());
-        }
-        let t0 = std::time::Instant::now();
+impl OverlaySink {
+    /// Compose `r` with the current layers and state and hand it to every video output.
+    fn compose_and_push(&mut self, r: &FrameResult) -> Result<Arc<Mat>, PipelineError> {
         let alarm = self
             .alarm
             .as_ref()
@@ -618,6 +595,51 @@ impl Sink for OverlaySink {
                 tracing::warn!(output = o.name(), "video output failed: {e}");
             }
         }
+        Ok(img)
+    }
+}
+
+impl Sink for OverlaySink {
+    fn name(&self) -> &'static str {
+        "overlay"
+    }
+    fn on_alarm(&mut self, a: &Alarm) -> Result<(), PipelineError> {
+        self.alarm = Some(a.clone());
+        Ok(())
+    }
+    fn on_health(&mut self, h: &Health) -> Result<(), PipelineError> {
+        self.health = Some(h.clone());
+        Ok(())
+    }
+    fn on_redraw(&mut self) -> Result<(), PipelineError> {
+        let Some(r) = self.last.take() else {
+            return Ok(());
+        };
+        let res = self.compose_and_push(&r);
+        self.last = Some(r);
+        res.map(|_| ())
+    }
+    fn on_frame_result(&mut self, r: &FrameResult) -> Result<(), PipelineError> {
+        if let (Some(la), Some(lo)) = (r.telemetry.lat_deg, r.telemetry.lon_deg) {
+            // One point per metre moved: the track grows with the distance flown, not with flight time
+            // (a hovering hour must not grow memory).
+            let moved = self.track.last().is_none_or(|&(pla, plo)| {
+                let (mlat, mlon) = crate::journal::metres_per_degree(la);
+                ((la - pla) * mlat).hypot((lo - plo) * mlon) >= 1.0
+            });
+            if moved {
+                self.track.push((la, lo));
+            }
+        }
+        self.seen += 1;
+        if !self.outputs.is_empty() {
+            self.last = Some(r.clone());
+        }
+        if (self.seen - 1) % self.every != 0 {
+            return Ok(());
+        }
+        let t0 = std::time::Instant::now();
+        let img = self.compose_and_push(r)?;
         if !self.disk {
             self.compose_ms.push(t0.elapsed().as_secs_f64() * 1e3);
             return Ok(());

@@ -174,6 +174,12 @@ impl PilotApp {
         tracing::info!(paused = p, live = self.c.live, "operator pause toggled");
     }
 
+    /// Toggle a layer; the pipeline composes the last frame again so the change shows even when paused.
+    fn toggle_layer(&self, bit: u32) {
+        self.c.layers.toggle(bit);
+        let _ = self.c.control.send(Control::Redraw);
+    }
+
     fn mark(&mut self) {
         let Some(s) = self.on_screen.clone() else {
             tracing::warn!("mark ignored: no frame shown yet");
@@ -233,7 +239,7 @@ impl PilotApp {
             ctx.send_viewport_cmd(egui::ViewportCommand::Fullscreen(self.fullscreen));
         }
         if let Some(k) = layer {
-            self.c.layers.toggle(Layers::NAMES[k].0);
+            self.toggle_layer(Layers::NAMES[k].0);
         }
         if ctx.input(|i| i.key_pressed(egui::Key::H)) {
             self.show_controls = !self.show_controls;
@@ -250,7 +256,7 @@ impl PilotApp {
             for (i, (bit, name)) in Layers::NAMES.iter().enumerate() {
                 let mut on = layers.has(*bit);
                 if ui.checkbox(&mut on, format!("{} {name}", i + 1)).changed() {
-                    self.c.layers.toggle(*bit);
+                    self.toggle_layer(*bit);
                 }
             }
             ui.separator();
@@ -311,11 +317,13 @@ impl eframe::App for PilotApp {
             // The window manager's close button: the same clean stop as Quit.
             self.c.stop.store(true, Ordering::Release);
         }
-        // New frame into the texture unless the display is frozen.
-        if !self.paused() {
-            if let Some(s) = self.shared.latest.load_full() {
-                let newer = self.on_screen.as_ref().is_none_or(|o| !Arc::ptr_eq(o, &s));
-                if newer {
+        // New frame into the texture unless the display is frozen (a redraw of the frame on screen, after
+        // a layer toggle, is taken even then).
+        if let Some(s) = self.shared.latest.load_full() {
+            let newer = self.on_screen.as_ref().is_none_or(|o| !Arc::ptr_eq(o, &s));
+            let same_frame = self.on_screen.as_ref().is_some_and(|o| o.index == s.index);
+            if newer && (!self.paused() || same_frame) {
+                {
                     if let Some(img) = to_color_image(&s.frame) {
                         if let Some(t) = self.texture.as_mut() {
                             t.set(img, egui::TextureOptions::LINEAR);
@@ -342,6 +350,12 @@ impl eframe::App for PilotApp {
                 let (w, h) = (s.frame.cols().max(1) as f32, s.frame.rows().max(1) as f32);
                 let k = (area.width() / w).min(area.height() / h);
                 let rect = egui::Rect::from_center_size(area.center(), egui::vec2(w * k, h * k));
+                // Whole pixels: a half-pixel offset would blur every 1-px line of the HUD.
+                let ppp = ctx.pixels_per_point();
+                let snap = |p: egui::Pos2| {
+                    egui::pos2((p.x * ppp).round() / ppp, (p.y * ppp).round() / ppp)
+                };
+                let rect = egui::Rect::from_min_size(snap(rect.min), rect.size());
                 let uv = egui::Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0));
                 ui.painter().image(t.id(), rect, uv, egui::Color32::WHITE);
             }

@@ -14,6 +14,9 @@ pub enum Control {
         /// The composited frame the operator saw (journalled as the mark's evidence).
         frame: Option<Arc<Mat>>,
     },
+    /// The layers changed: compose the last frame again for the video outputs (a paused replay or a
+    /// finished run shows the change at once).
+    Redraw,
 }
 
 /// An operator mark as the sinks receive it.

@@ -77,7 +77,7 @@ impl LiveTelemetry {
             landing_us,
             watcher_stop,
             watcher,
-            max_wait: Duration::from_millis(500),
+            max_wait: Duration::from_secs(2),
         }
     }
 
@@ -109,7 +109,7 @@ impl LiveTelemetry {
             let snap = self.node.snapshot();
             if snap
                 .last_rx_host_us
-                .is_none_or(|r| host_now_us().saturating_sub(r) > 1_000_000)
+                .is_none_or(|r| host_now_us().saturating_sub(r) > 3_000_000)
             {
                 return;
             }

@@ -202,7 +202,8 @@ pub struct LocatedInsulator {
     pub not_located: Option<String>,
 }
 
-/// Everything about one processed frame.
+/// Everything about one processed frame (cheap to clone: the images are behind `Arc`s).
+#[derive(Clone)]
 pub struct FrameResult {
     pub index: u64,
     pub t_us: u64,
@@ -348,6 +349,8 @@ pub struct RunSummary {
     pub sink_errors: usize,
     /// Operator marks journalled (window `M`).
     pub marks: usize,
+    /// Processed frames that had a pose at their capture instant.
+    pub frames_with_pose: u64,
 }
 
 struct Shared {
@@ -622,6 +625,7 @@ struct Output {
     sinks: Vec<Box<dyn Sink>>,
     telemetry: Arc<dyn TelemetrySource>,
     marks: usize,
+    frames_with_pose: u64,
     landing: Option<u64>,
     landed_done: bool,
     processed: u64,
@@ -643,6 +647,7 @@ impl Output {
             landing: telemetry.landing_t_us(),
             telemetry,
             marks: 0,
+            frames_with_pose: 0,
             landed_done: false,
             processed: 0,
             last_t_us: 0,
@@ -697,6 +702,7 @@ impl Output {
                 tracing::info!(frame = frame_index, lat = ?m.lat_deg, lon = ?m.lon_deg, "operator mark");
                 self.call(|s| s.on_mark(&m));
             }
+            Control::Redraw => self.call(|s| s.on_redraw()),
         }
     }
 
@@ -716,6 +722,9 @@ impl Output {
         let t = Instant::now();
         let f0 = *self.first_at.get_or_insert(r.work.depth.cap.at);
         self.processed += 1;
+        if r.telemetry.pose_error.is_none() {
+            self.frames_with_pose += 1;
+        }
         self.last_t_us = r.t_us;
         self.detections += r.insulators.len();
         let secs = f0.elapsed().as_secs_f64();
@@ -837,6 +846,7 @@ impl Output {
             stop_reason: stop_reason.into(),
             sink_errors: self.sink_errors,
             marks: self.marks,
+            frames_with_pose: self.frames_with_pose,
         };
         (summary, self.sinks)
     }

@@ -37,6 +37,10 @@ pub trait Sink: Send {
     fn on_mark(&mut self, _m: &super::OperatorMark) -> Result<(), PipelineError> {
         Ok(())
     }
+    /// The operator changed what the video shows: redraw the last frame for the video outputs.
+    fn on_redraw(&mut self) -> Result<(), PipelineError> {
+        Ok(())
+    }
     /// The pipeline stopped (end of stream or a stop request). Called once, last.
     fn finish(&mut self, _reason: &str, _t_us: u64) -> Result<(), PipelineError> {
         Ok(())
