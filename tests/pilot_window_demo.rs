@@ -513,12 +513,31 @@ fn demo_runs_headless_with_telemetry_over_udp() {
             _ => None,
         })
         .collect();
-    // The only telemetry onboard is what came over UDP: these poses are from the link.
-    assert_eq!(
-        s["frames_with_pose"].as_u64(),
-        Some(processed),
-        "every processed frame had a pose from the UDP telemetry; alarms: {alarms:?}"
+    // The only telemetry onboard is what came over UDP: these poses are from the link. On a loaded
+    // machine the kernel may drop datagrams while the receiving thread waits for a core (at ×10 the
+    // vehicle sends ≈ 550 per second); a frame inside such a gap rightly has no pose and raises an alarm.
+    let lost = sent.saturating_sub(received);
+    let with_pose = s["frames_with_pose"].as_u64().unwrap();
+    eprintln!(
+        "frames with a pose {with_pose} of {processed}; datagrams lost {lost}; alarms {alarms:?}"
     );
+    if lost == 0 {
+        assert_eq!(
+            with_pose, processed,
+            "no datagram lost, so every processed frame must have a pose from the link; alarms: {alarms:?}"
+        );
+    } else {
+        assert!(
+            with_pose + 2 >= processed,
+            "{lost} datagrams lost; only {with_pose} of {processed} frames had a pose: {alarms:?}"
+        );
+        assert!(
+            alarms
+                .iter()
+                .all(|a| a.contains("gap") || a.contains("available again")),
+            "frames without a pose must be explained by a telemetry gap: {alarms:?}"
+        );
+    }
     assert!(
         s["landing_t_us"].as_u64().is_some(),
         "the landing came over the link"
