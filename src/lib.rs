@@ -10,6 +10,7 @@ pub mod demo;
 pub mod depth;
 pub mod detect;
 pub mod eval;
+pub mod fieldcal;
 pub mod geo;
 pub mod journal;
 pub mod lines;
