@@ -29,6 +29,8 @@ pub enum SimCmd {
         #[arg(long, value_delimiter = ',', num_args = 4..=5, allow_hyphen_values = true)]
         distortion: Option<Vec<f64>>,
     },
+    /// Write a simulated pole-ruler marker file (tower pair with a focal gap) for `calibrate --field`.
+    Poles(crate::cmd_fieldcal::SimPolesArgs),
 }
 
 #[derive(Args)]
@@ -57,6 +59,7 @@ pub struct RecordArgs {
 
 pub fn run(cmd: SimCmd) -> Result<()> {
     match cmd {
+        SimCmd::Poles(a) => crate::cmd_fieldcal::sim_poles(a),
         SimCmd::Record(a) => {
             let opts = RecordOptions {
                 scene: a.scene.clone(),

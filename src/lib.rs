@@ -21,3 +21,4 @@ pub mod sim;
 pub mod stats;
 pub mod stereo;
 pub mod telemetry;
+pub mod watch;

@@ -10,11 +10,13 @@ mod cmd_bench;
 mod cmd_depth;
 mod cmd_detect;
 mod cmd_eval;
+mod cmd_fieldcal;
 mod cmd_journal;
 mod cmd_lines;
 mod cmd_pipe;
 mod cmd_sim;
 mod cmd_telemetry;
+mod cmd_watch;
 
 #[derive(Parser)]
 #[command(
@@ -29,7 +31,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Cmd {
-    /// Calibrate a stereo rig from chessboard image pairs and write the rig YAML.
+    /// Calibrate a stereo rig from chessboard image pairs (or, with --field, from pole-ruler markers) and
+    /// write the rig YAML.
     Calibrate(CalibrateArgs),
     /// Inspect a rig file.
     Rig {
@@ -78,21 +81,39 @@ enum Cmd {
     },
     /// Run the pipeline on a recorded flight: journal, overlay frames and report into <flight>/run/.
     Replay(cmd_pipe::ReplayArgs),
+    /// The tower deployment: scheduled captures, conductor stage in the field-calibrated ground frame,
+    /// journal + report, alarms POSTed to the monitoring centre (with an on-disk outbox).
+    Watch(cmd_watch::WatchArgs),
 }
 
 #[derive(Args)]
 struct CalibrateArgs {
+    /// Field calibration from a pole-marker file (CSV or JSON, docs/fieldcal.md) instead of chessboards.
+    #[arg(long, value_name = "MARKERS", conflicts_with_all = ["chessboard", "square", "left", "right"])]
+    field: Option<PathBuf>,
+    /// --field: where to write the ground transform (default: <out>.ground.json).
+    #[arg(long, requires = "field")]
+    ground_out: Option<PathBuf>,
+    /// --field: the paper's regulating factor β.
+    #[arg(long, default_value_t = 2.0, requires = "field")]
+    beta: f64,
+    /// --field: stop the focal equalisation when |f_l − f_r| ≤ this (px).
+    #[arg(long, default_value_t = 1.0, requires = "field")]
+    tol_px: f64,
+    /// --field: weight of the RMS pole deviation in the minimax ground fit (0 = pure Chebyshev).
+    #[arg(long, default_value_t = linescout::fieldcal::DEFAULT_TIE_BREAK, requires = "field")]
+    tie_break: f64,
     /// Inner corners of the board as COLSxROWS, e.g. 9x6.
-    #[arg(long, value_name = "COLSxROWS")]
-    chessboard: String,
+    #[arg(long, value_name = "COLSxROWS", required_unless_present = "field")]
+    chessboard: Option<String>,
     /// Side of one board square in metres.
-    #[arg(long, value_name = "METRES")]
-    square: f64,
+    #[arg(long, value_name = "METRES", required_unless_present = "field")]
+    square: Option<f64>,
     /// Left images, in the same order as --right.
-    #[arg(long, num_args = 1.., required = true)]
+    #[arg(long, num_args = 1.., required_unless_present = "field")]
     left: Vec<PathBuf>,
     /// Right images.
-    #[arg(long, num_args = 1.., required = true)]
+    #[arg(long, num_args = 1.., required_unless_present = "field")]
     right: Vec<PathBuf>,
     /// Where to write the rig (OpenCV FileStorage YAML).
     #[arg(long)]
@@ -182,6 +203,7 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Report { dir, out, json } => report(dir, out, json),
         Cmd::Sim { cmd } => cmd_sim::run(cmd),
         Cmd::Replay(a) => cmd_pipe::replay(a),
+        Cmd::Watch(a) => cmd_watch::watch(a),
     }
 }
 
@@ -198,11 +220,23 @@ fn parse_pattern(s: &str) -> Result<(u32, u32)> {
 }
 
 fn calibrate(a: CalibrateArgs) -> Result<()> {
+    if let Some(markers) = &a.field {
+        return cmd_fieldcal::calibrate_field(
+            markers,
+            &a.out,
+            a.ground_out,
+            (a.beta, a.tol_px, a.tie_break),
+            a.json,
+        );
+    }
+    let (Some(chessboard), Some(square_m)) = (a.chessboard.as_deref(), a.square) else {
+        bail!("give --chessboard and --square (or --field MARKERS for the pole-ruler calibration)");
+    };
     let input = CalibrationInput {
         left: a.left,
         right: a.right,
-        pattern: parse_pattern(&a.chessboard)?,
-        square_m: a.square,
+        pattern: parse_pattern(chessboard)?,
+        square_m,
         drop_outliers: a.drop_outliers,
         alpha: a.alpha,
     };

@@ -14,6 +14,12 @@ use std::path::Path;
 
 pub const GROUND_FORMAT: &str = "linescout-ground/1";
 
+/// Default weight of the RMS pole deviation added to the smooth maximum. The pure minimax objective is flat
+/// along rotations about an axis through the worst (farthest) poles: on the default simulation it turned the
+/// frame by 1.9° — the camera centre 1.4 m off — for a 3 % lower maximum than least squares. With 0.2 the
+/// maximum is 1 % above the pure minimax and the mean pole deviation 30 % lower (docs/fieldcal.md).
+pub const DEFAULT_TIE_BREAK: f64 = 0.2;
+
 /// The ground-transform file (JSON): `point_in_ground = rotation · point_in_left_cam + translation_m`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct GroundTransform {
@@ -185,6 +191,7 @@ pub fn fit_minimax(
     truth: &[Point3<f64>],
     groups: &[(u32, Vec<usize>)],
     start: &GroundTransform,
+    tie_break: f64,
 ) -> Result<GroundFit> {
     let iso0 = start.ground_from_left_cam();
     let base: Vec<Point3<f64>> = points_in_left_cam.iter().map(|p| iso0 * p).collect();
@@ -211,7 +218,8 @@ pub fn fit_minimax(
             let f = |x: &[f64; 6]| {
                 let h = deviations(&apply(x), truth, groups);
                 let m = h.iter().cloned().fold(0.0, f64::max);
-                m + h.iter().map(|v| (tau * (v - m)).exp()).sum::<f64>().ln() / tau
+                let rms = (h.iter().map(|v| v * v).sum::<f64>() / h.len().max(1) as f64).sqrt();
+                m + h.iter().map(|v| (tau * (v - m)).exp()).sum::<f64>().ln() / tau + tie_break * rms
             };
             iterations += bfgs(&f, &mut x, 200);
             tau *= 4.0;
@@ -230,7 +238,7 @@ pub fn fit_minimax(
     let iso = Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_rotation_matrix(&rot));
     let mut transform = GroundTransform::from_isometry(
         &iso,
-        "minimax (Chebyshev) of the pole deviations: log-sum-exp continuation + BFGS",
+        &format!("minimax (Chebyshev) of the pole deviations + {tie_break} x RMS tie-break: log-sum-exp continuation + BFGS"),
     );
     let h = pole_deviations(&transform, points_in_left_cam, truth, groups);
     let h_max_m = h.iter().cloned().fold(0.0, f64::max);

@@ -17,7 +17,8 @@ mod sim;
 
 pub use calib::{calibrate_camera, equalise_focal, next_scale, CameraCal, EqualiseRow, Equalised};
 pub use ground::{
-    fit_least_squares, fit_minimax, pole_deviations, GroundFit, GroundTransform, GROUND_FORMAT,
+    fit_least_squares, fit_minimax, pole_deviations, GroundFit, GroundTransform, DEFAULT_TIE_BREAK,
+    GROUND_FORMAT,
 };
 pub use markers::{Marker, MarkerSet};
 pub use sim::{simulate_poles, PoleSim, PoleSimTruth};
@@ -65,6 +66,8 @@ pub struct FieldCalOptions {
     /// Stop when |f_l − f_r| ≤ this (px); the paper: 1.
     pub tol_px: f64,
     pub max_iterations: usize,
+    /// Weight of the RMS pole deviation added to the minimax objective (0 = pure Chebyshev).
+    pub tie_break: f64,
 }
 
 impl Default for FieldCalOptions {
@@ -73,6 +76,7 @@ impl Default for FieldCalOptions {
             beta: 2.0,
             tol_px: 1.0,
             max_iterations: 40,
+            tie_break: DEFAULT_TIE_BREAK,
         }
     }
 }
@@ -153,12 +157,13 @@ fn deviation_row(
     what: &str,
     points_in_left_cam: &[Point3<f64>],
     set: &MarkerSet,
+    tie_break: f64,
 ) -> Result<(DeviationRow, GroundTransform, GroundFit)> {
     let groups = pole_groups(set);
     let truth: Vec<Point3<f64>> = set.markers.iter().map(|m| m.ground_point()).collect();
     let ls = fit_least_squares(points_in_left_cam, &truth)?;
     let ls_h = pole_deviations(&ls, points_in_left_cam, &truth, &groups);
-    let fit = fit_minimax(points_in_left_cam, &truth, &groups, &ls)?;
+    let fit = fit_minimax(points_in_left_cam, &truth, &groups, &ls, tie_break)?;
     let row = DeviationRow {
         model: model.into(),
         what: what.into(),
@@ -233,7 +238,7 @@ pub fn run_field_calibration(set: &MarkerSet, opt: &FieldCalOptions) -> Result<F
                 "{what}: a marker reconstructs at or beyond infinity (non-positive parallax); check that left/right columns are not swapped"
             )));
         }
-        deviations.push(deviation_row(name, what, pts, set)?.0);
+        deviations.push(deviation_row(name, what, pts, set, opt.tie_break)?.0);
     }
     let mut p_rig = Vec::with_capacity(px_l.len());
     for (i, (l, r)) in px_l.iter().zip(&px_r).enumerate() {
@@ -253,6 +258,7 @@ pub fn run_field_calibration(set: &MarkerSet, opt: &FieldCalOptions) -> Result<F
         "full rig triangulation (linescout), equalised rig",
         &p_rig,
         set,
+        opt.tie_break,
     )?;
     deviations.push(row);
     let groups = pole_groups(set);
