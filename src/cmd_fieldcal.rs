@@ -27,6 +27,16 @@ pub struct SimPolesArgs {
     /// Ground slope rising away from the tower (deg).
     #[arg(long, allow_hyphen_values = true)]
     pub slope_deg: Option<f64>,
+    /// Also write a folder of simulated tower pairs (manifest.json, left/, right/) for `linescout watch`.
+    #[arg(long)]
+    pub pairs: Option<PathBuf>,
+    /// Frames in --pairs.
+    #[arg(long, default_value_t = 3)]
+    pub frames: usize,
+    /// Conductor drawn in --pairs, ground frame "x1,y1,z1,x2,y2,z2" (m); default: 5 m high 26 m out rising
+    /// to 9 m at 46 m.
+    #[arg(long, value_delimiter = ',', num_args = 6, allow_hyphen_values = true)]
+    pub conductor: Option<Vec<f64>>,
     #[arg(long)]
     pub json: bool,
 }
@@ -60,6 +70,15 @@ pub fn sim_poles(a: SimPolesArgs) -> Result<()> {
     }
     std::fs::write(&a.out, set.to_csv()).with_context(|| format!("cannot write {}", a.out.display()))?;
     let c = truth.ground_from_left_cam.translation.vector;
+    if let Some(dir) = &a.pairs {
+        let v = a.conductor.clone().unwrap_or(vec![-2.0, 26.0, 5.0, 3.0, 46.0, 9.0]);
+        let seg = (
+            nalgebra::Point3::new(v[0], v[1], v[2]),
+            nalgebra::Point3::new(v[3], v[4], v[5]),
+        );
+        fieldcal::write_tower_pairs(&cfg, dir, a.frames, Some(seg))?;
+        tracing::info!(dir = %dir.display(), frames = a.frames, "tower pairs written");
+    }
     if a.json {
         println!(
             "{}",

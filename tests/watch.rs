@@ -2,15 +2,15 @@
 //! and the conductor stage on a synthetic pair seen by the field-calibrated rig.
 
 use linescout::capture::{FlightFolder, Pace, StereoFrame};
-use linescout::fieldcal::{run_field_calibration, simulate_poles, FieldCalOptions, PoleSim, PoleSimTruth};
+use linescout::fieldcal::{
+    run_field_calibration, simulate_poles, write_tower_pairs, FieldCalOptions, PoleSim, PoleSimTruth,
+};
 use linescout::journal::{self, FindingKind, Record, Severity};
 use linescout::watch::{
     Delivery, GroundSighting, LineStage, LineStageConfig, Outbox, StageAlarm, StageOutput, TowerConfig,
     TowerGeometry, WatchError, WatchStage, Watcher,
 };
 use nalgebra::Point3;
-use opencv::core::{Mat, Point, Scalar, CV_8UC3};
-use opencv::{core, imgcodecs, imgproc};
 use std::io::{Read, Write};
 use std::net::TcpListener;
 use std::path::Path;
@@ -28,50 +28,9 @@ fn calibrate(dir: &Path) -> PoleSimTruth {
     truth
 }
 
-fn background(seed: u64) -> Mat {
-    let mut m = Mat::new_rows_cols_with_default(1080, 1920, CV_8UC3, Scalar::all(165.0)).unwrap();
-    let mut noise = Mat::new_rows_cols_with_default(1080, 1920, CV_8UC3, Scalar::all(0.0)).unwrap();
-    core::set_rng_seed(seed as i32).unwrap();
-    core::randn(&mut noise, &Scalar::all(0.0), &Scalar::all(6.0)).unwrap();
-    let mut out = Mat::default();
-    core::add(&m, &noise, &mut out, &core::no_array(), -1).unwrap();
-    m = out;
-    m
-}
-
-/// A pair folder with `n` frames; a conductor from `a` to `b` (ground frame) drawn when given.
-fn pair_folder(dir: &Path, n: usize, truth: &PoleSimTruth, conductor: Option<(Point3<f64>, Point3<f64>)>) {
-    std::fs::create_dir_all(dir.join("left")).unwrap();
-    std::fs::create_dir_all(dir.join("right")).unwrap();
-    let mut frames = Vec::new();
-    for i in 0..n {
-        let mut l = background(2 * i as u64 + 1);
-        let mut r = background(2 * i as u64 + 2);
-        if let Some((a, b)) = conductor {
-            for (img, iso, cam) in [
-                (&mut l, truth.ground_from_left_cam, &truth.left),
-                (&mut r, truth.ground_from_right_cam, &truth.right),
-            ] {
-                let steps = 200;
-                let pts: Vec<Point> = (0..=steps)
-                    .map(|s| {
-                        let p = a + (b - a) * (s as f64 / steps as f64);
-                        let px = cam.project(&(iso.inverse() * p)).unwrap();
-                        Point::new(px.x.round() as i32, px.y.round() as i32)
-                    })
-                    .collect();
-                for w in pts.windows(2) {
-                    imgproc::line(img, w[0], w[1], Scalar::all(40.0), 3, imgproc::LINE_AA, 0).unwrap();
-                }
-            }
-        }
-        let (ln, rn) = (format!("left/{i:06}.png"), format!("right/{i:06}.png"));
-        imgcodecs::imwrite(dir.join(&ln).to_str().unwrap(), &l, &core::Vector::new()).unwrap();
-        imgcodecs::imwrite(dir.join(&rn).to_str().unwrap(), &r, &core::Vector::new()).unwrap();
-        frames.push(serde_json::json!({"index": i, "t_us": 1_700_000_000_000_000u64 + i as u64 * 1_000_000, "left": ln, "right": rn}));
-    }
-    let m = serde_json::json!({"image_width": 1920, "image_height": 1080, "frames": frames, "complete": true});
-    std::fs::write(dir.join("manifest.json"), m.to_string()).unwrap();
+/// A pair folder with `n` frames of the simulated tower view; a conductor from `a` to `b` when given.
+fn pair_folder(dir: &Path, n: usize, _truth: &PoleSimTruth, conductor: Option<(Point3<f64>, Point3<f64>)>) {
+    write_tower_pairs(&PoleSim::default(), dir, n, conductor).unwrap();
 }
 
 fn config(dir: &Path, url: &str) -> TowerConfig {
@@ -288,8 +247,9 @@ fn conductor_stage_measures_the_lowest_point_in_the_ground_frame() {
     let tmp = tempfile::tempdir().unwrap();
     let d = tmp.path();
     let truth = calibrate(d);
-    // An inclined conductor receding from the tower, 11 m high at its near end, 6 m at its far end.
-    let (a, b) = (Point3::new(-9.0, 27.0, 11.0), Point3::new(7.0, 45.0, 6.0));
+    // A conductor rising away from the tower, 9 m high at its far end, 5 m at its near end (it must cross
+    // the image rows at more than 10°: epipolar matching is blind along the rows).
+    let (b, a) = (Point3::new(-2.0, 26.0, 5.0), Point3::new(3.0, 46.0, 9.0));
     pair_folder(&d.join("pairs"), 1, &truth, Some((a, b)));
     let cfg = config(d, "");
     let rig = linescout::stereo::StereoRig::load(&d.join("rig.yml")).unwrap();
@@ -304,8 +264,8 @@ fn conductor_stage_measures_the_lowest_point_in_the_ground_frame() {
     assert!(!out.sightings.is_empty(), "the conductor is found and triangulated");
     let s = &out.sightings[0];
     eprintln!("lowest point {:?}", s.point_ground_m);
-    // The drawn end points may be cut by a few pixels; the lowest point is near the far end.
+    // The drawn end points may be cut by a few pixels; the lowest point is near the near end.
     assert!((s.point_ground_m.z - b.z).abs() < 0.6, "lowest {:?} vs {b:?}", s.point_ground_m);
     assert!((s.point_ground_m - b).norm() < 2.0, "lowest {:?} vs {b:?}", s.point_ground_m);
-    assert_eq!(out.alarms.len(), 1, "6 m is below the 8 m default limit");
+    assert_eq!(out.alarms.len(), 1, "5 m is below the 8 m default limit");
 }

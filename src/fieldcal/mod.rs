@@ -21,7 +21,7 @@ pub use ground::{
     GROUND_FORMAT,
 };
 pub use markers::{Marker, MarkerSet};
-pub use sim::{simulate_poles, PoleSim, PoleSimTruth};
+pub use sim::{simulate_poles, write_tower_pairs, PoleSim, PoleSimTruth};
 
 use crate::stereo::{CameraIntrinsics, StereoError, StereoRig};
 use nalgebra::{Point2, Point3};

@@ -185,3 +185,77 @@ pub fn simulate_poles(cfg: &PoleSim) -> (MarkerSet, PoleSimTruth) {
         },
     )
 }
+
+/// Write a folder of simulated tower pairs in the recorded-flight layout (`manifest.json`, `left/`, `right/`,
+/// PNG) for `linescout watch`: a noisy grey sky/field seen by the simulated cameras of `cfg`, with a dark
+/// 3 px conductor from `conductor.0` to `conductor.1` (ground frame) when given. One frame per second.
+pub fn write_tower_pairs(
+    cfg: &PoleSim,
+    dir: &std::path::Path,
+    frames: usize,
+    conductor: Option<(Point3<f64>, Point3<f64>)>,
+) -> std::result::Result<usize, super::FieldCalError> {
+    use opencv::core::{self, Mat, Point, Scalar, CV_8UC3};
+    use opencv::{imgcodecs, imgproc};
+    let io = |path: &std::path::Path| {
+        let path = path.to_path_buf();
+        move |source| super::FieldCalError::Io { path, source }
+    };
+    let (_, truth) = simulate_poles(cfg);
+    for sub in ["left", "right"] {
+        std::fs::create_dir_all(dir.join(sub)).map_err(io(&dir.join(sub)))?;
+    }
+    let (w, h) = (cfg.image_width as i32, cfg.image_height as i32);
+    let mut list = Vec::new();
+    for i in 0..frames {
+        let mut imgs = Vec::new();
+        for (k, (iso, cam)) in [
+            (truth.ground_from_left_cam, &truth.left),
+            (truth.ground_from_right_cam, &truth.right),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let base = Mat::new_rows_cols_with_default(h, w, CV_8UC3, Scalar::all(165.0))?;
+            let mut noise = Mat::new_rows_cols_with_default(h, w, CV_8UC3, Scalar::all(0.0))?;
+            core::set_rng_seed((cfg.seed as i32).wrapping_mul(7919).wrapping_add((2 * i + k) as i32))?;
+            core::randn(&mut noise, &Scalar::all(0.0), &Scalar::all(6.0))?;
+            let mut img = Mat::default();
+            core::add(&base, &noise, &mut img, &core::no_array(), -1)?;
+            if let Some((a, b)) = conductor {
+                let steps = 400;
+                let pts: Vec<Point> = (0..=steps)
+                    .filter_map(|s| {
+                        let p = a + (b - a) * (s as f64 / steps as f64);
+                        let px = cam.project(&(iso.inverse() * p))?;
+                        Some(Point::new(px.x.round() as i32, px.y.round() as i32))
+                    })
+                    .collect();
+                for seg in pts.windows(2) {
+                    imgproc::line(&mut img, seg[0], seg[1], Scalar::all(40.0), 3, imgproc::LINE_AA, 0)?;
+                }
+            }
+            imgs.push(img);
+        }
+        let (ln, rn) = (format!("left/{i:06}.png"), format!("right/{i:06}.png"));
+        for (name, img) in [(&ln, &imgs[0]), (&rn, &imgs[1])] {
+            let p = dir.join(name);
+            let ok = imgcodecs::imwrite(p.as_os_str(), img, &core::Vector::new())?;
+            if !ok {
+                return Err(super::FieldCalError::Io {
+                    path: p,
+                    source: std::io::Error::other("the image could not be written"),
+                });
+            }
+        }
+        list.push(serde_json::json!({
+            "index": i, "t_us": 1_700_000_000_000_000u64 + i as u64 * 1_000_000, "left": ln, "right": rn
+        }));
+    }
+    let m = serde_json::json!({
+        "image_width": cfg.image_width, "image_height": cfg.image_height, "frames": list, "complete": true
+    });
+    let mp = dir.join("manifest.json");
+    std::fs::write(&mp, m.to_string()).map_err(io(&mp))?;
+    Ok(frames)
+}

@@ -35,7 +35,7 @@ impl Default for LineStageConfig {
         Self {
             enabled: true,
             min_height_m: 8.0,
-            max_angle_diff_deg: 5.0,
+            max_angle_diff_deg: 15.0,
             min_epipolar_angle_deg: 10.0,
             samples: 24,
             min_range_m: 5.0,
