@@ -217,6 +217,15 @@ impl Outbox {
 
     /// Keep an alarm (and its evidence) durably; `record.evidence` is set here.
     pub fn put(&self, mut record: AlarmRecord, jpeg: Option<&[u8]>) -> Result<AlarmRecord, AlarmError> {
+        // Never overwrite a kept or sent alarm: make the id unique within the outbox.
+        let base = record.id.clone();
+        let mut n = 1;
+        while self.dir.join(format!("{}.json", record.id)).exists()
+            || self.dir.join("sent").join(format!("{}.json", record.id)).exists()
+        {
+            n += 1;
+            record.id = format!("{base}-{n}");
+        }
         if let Some(j) = jpeg {
             let name = format!("{}.jpg", record.id);
             write_atomic(&self.dir.join(&name), j)?;

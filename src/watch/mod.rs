@@ -353,7 +353,7 @@ impl Watcher {
         })?;
         self.journal.sync()?;
         match crate::report::write_report(&self.cfg.output.dir, None) {
-            Ok(files) => sum.report = Some(format!("{:?}", files)),
+            Ok(files) => sum.report = Some(files.html.display().to_string()),
             Err(e) => tracing::error!(error = %e, "report not written"),
         }
         let rep = self.outbox.flush();
@@ -445,7 +445,8 @@ impl Watcher {
             finding_id: about.map(|(_, (id, _))| id.clone()),
         })?;
         let record = AlarmRecord {
-            id: format!("{t_us:020}-{}-{:04}", sanitize(&self.cfg.site.name), self.seq),
+            // Creation time, not the frame stamp: a replayed or restarted source must not reuse an id.
+            id: format!("{:020}-{}-{:04}", now_us(), sanitize(&self.cfg.site.name), self.seq),
             site: self.cfg.site.name.clone(),
             t_us,
             frame: frame.index,
