@@ -46,7 +46,12 @@ pub fn sim_poles(a: SimPolesArgs) -> Result<()> {
         Some(p) => toml::from_str::<PoleSim>(
             &std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?,
         )
-        .with_context(|| format!("{}: not a pole-simulation TOML (fields of PoleSim, docs/fieldcal.md)", p.display()))?,
+        .with_context(|| {
+            format!(
+                "{}: not a pole-simulation TOML (fields of PoleSim, docs/fieldcal.md)",
+                p.display()
+            )
+        })?,
         None => PoleSim::default(),
     };
     if let Some(v) = a.seed {
@@ -68,10 +73,14 @@ pub fn sim_poles(a: SimPolesArgs) -> Result<()> {
     if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
-    std::fs::write(&a.out, set.to_csv()).with_context(|| format!("cannot write {}", a.out.display()))?;
+    std::fs::write(&a.out, set.to_csv())
+        .with_context(|| format!("cannot write {}", a.out.display()))?;
     let c = truth.ground_from_left_cam.translation.vector;
     if let Some(dir) = &a.pairs {
-        let v = a.conductor.clone().unwrap_or(vec![-2.0, 26.0, 5.0, 3.0, 46.0, 9.0]);
+        let v = a
+            .conductor
+            .clone()
+            .unwrap_or(vec![-2.0, 26.0, 5.0, 3.0, 46.0, 9.0]);
         let seg = (
             nalgebra::Point3::new(v[0], v[1], v[2]),
             nalgebra::Point3::new(v[3], v[4], v[5]),
@@ -138,8 +147,14 @@ pub fn calibrate_field(
         let mut v = serde_json::to_value(&report)?;
         if let Some(o) = v.as_object_mut() {
             o.insert("rig_file".into(), out.display().to_string().into());
-            o.insert("ground_file".into(), ground_out.display().to_string().into());
-            o.insert("ground_from_left_cam".into(), serde_json::to_value(&report.ground)?);
+            o.insert(
+                "ground_file".into(),
+                ground_out.display().to_string().into(),
+            );
+            o.insert(
+                "ground_from_left_cam".into(),
+                serde_json::to_value(&report.ground)?,
+            );
         }
         println!("{v}");
         return Ok(());
@@ -181,6 +196,10 @@ pub fn calibrate_field(
         g.translation_m[1],
         g.translation_m[2]
     );
-    println!("rig written to {}, ground transform to {}", out.display(), ground_out.display());
+    println!(
+        "rig written to {}, ground transform to {}",
+        out.display(),
+        ground_out.display()
+    );
     Ok(())
 }

@@ -55,7 +55,9 @@ pub fn watch(a: WatchArgs) -> Result<()> {
     if a.json {
         println!("{}", serde_json::to_string(&sum)?);
     } else {
-        println!("captures  skipped  stage errors  sightings  alarms  delivered  waiting in outbox");
+        println!(
+            "captures  skipped  stage errors  sightings  alarms  delivered  waiting in outbox"
+        );
         println!(
             "{:>8}  {:>7}  {:>12}  {:>9}  {:>6}  {:>9}  {:>17}",
             sum.captures,

@@ -30,8 +30,14 @@ fn height_errors(cfg: &PoleSim, r: &FieldCalReport) -> Vec<f64> {
     .iter()
     .enumerate()
     {
-        let pl = truth.left.project(&(truth.ground_from_left_cam.inverse() * p)).unwrap();
-        let pr = truth.right.project(&(truth.ground_from_right_cam.inverse() * p)).unwrap();
+        let pl = truth
+            .left
+            .project(&(truth.ground_from_left_cam.inverse() * p))
+            .unwrap();
+        let pr = truth
+            .right
+            .project(&(truth.ground_from_right_cam.inverse() * p))
+            .unwrap();
         // Deterministic ±0.5 px perturbation (the marker noise level).
         let s = if i % 2 == 0 { 0.5 } else { -0.5 };
         let pr = nalgebra::Point2::new(pr.x + s, pr.y);
@@ -49,16 +55,32 @@ fn focal_gap_closes_and_pole_deviation_drops() {
     assert_eq!(set.markers.len(), 100, "all 25 poles x 4 markers visible");
     let r = run_field_calibration(&set, &FieldCalOptions::default()).expect("calibration");
     let first = &r.iterations[0];
-    assert!(first.gap_px > 50.0, "a deliberate focal gap: {}", first.gap_px);
+    assert!(
+        first.gap_px > 50.0,
+        "a deliberate focal gap: {}",
+        first.gap_px
+    );
     let last = r.iterations.last().unwrap();
     assert!(last.gap_px.abs() <= 1.0, "gap closed: {}", last.gap_px);
     // The paper needed 9 calibrations; a calibration whose every parameter scales with the pixel coordinates
     // (free principal point) makes f_r exactly proportional to k, so Step 2's k already closes the gap.
     assert!(r.iterations.len() <= 9, "{} iterations", r.iterations.len());
-    assert!((r.f_left_px - cfg.f_left_px).abs() < 15.0, "f_l {}", r.f_left_px);
-    assert!((r.rig.right.fx() - cfg.f_right_px).abs() < 15.0, "raw f_r {}", r.rig.right.fx());
+    assert!(
+        (r.f_left_px - cfg.f_left_px).abs() < 15.0,
+        "f_l {}",
+        r.f_left_px
+    );
+    assert!(
+        (r.rig.right.fx() - cfg.f_right_px).abs() < 15.0,
+        "raw f_r {}",
+        r.rig.right.fx()
+    );
     assert!((r.right_scale_k - cfg.f_left_px / cfg.f_right_px).abs() < 0.01);
-    assert!((r.baseline_m - cfg.baseline_m).abs() < 0.05, "baseline {}", r.baseline_m);
+    assert!(
+        (r.baseline_m - cfg.baseline_m).abs() < 0.05,
+        "baseline {}",
+        r.baseline_m
+    );
     // The paper: 3.04 m → 0.27 m (11×) with eq. (2) before / after the optimisation.
     let before = dev(&r, "paper_initial");
     let after = dev(&r, "paper_equalised");
@@ -67,10 +89,16 @@ fn focal_gap_closes_and_pole_deviation_drops() {
     let rig = dev(&r, "rig");
     assert!(rig < 0.8, "rig model {rig}");
     for d in &r.deviations {
-        assert!(d.h_max_m <= d.h_max_least_squares_m + 1e-9, "never worse than LS: {d:?}");
+        assert!(
+            d.h_max_m <= d.h_max_least_squares_m + 1e-9,
+            "never worse than LS: {d:?}"
+        );
     }
     let e = height_errors(&cfg, &r);
-    assert!(e.iter().all(|&v| v < 0.5), "heights inside the volume: {e:?}");
+    assert!(
+        e.iter().all(|&v| v < 0.5),
+        "heights inside the volume: {e:?}"
+    );
     // The ground transform carries the pole ids and deviations it was fitted with.
     assert_eq!(r.ground.pole_ids.len(), 25);
     assert!((r.ground.h_max_m - rig).abs() < 1e-9);
@@ -96,12 +124,24 @@ fn pure_minimax_has_the_lowest_maximum() {
     let groups: Vec<(u32, Vec<usize>)> = pure
         .pole_ids
         .iter()
-        .map(|&id| (id, (0..set.markers.len()).filter(|&i| set.markers[i].pole == id).collect()))
+        .map(|&id| {
+            (
+                id,
+                (0..set.markers.len())
+                    .filter(|&i| set.markers[i].pole == id)
+                    .collect(),
+            )
+        })
         .collect();
     let pts: Vec<Point3<f64>> = set
         .markers
         .iter()
-        .map(|m| pure.rig.triangulate(&m.left(), &m.right()).unwrap().point_in_left_cam)
+        .map(|m| {
+            pure.rig
+                .triangulate(&m.left(), &m.right())
+                .unwrap()
+                .point_in_left_cam
+        })
         .collect();
     let truth: Vec<Point3<f64>> = set.markers.iter().map(|m| m.ground_point()).collect();
     let base = pure.ground.ground_from_left_cam();
@@ -133,7 +173,11 @@ fn sloping_ground_and_no_gap() {
     let (set, _) = simulate_poles(&cfg);
     let r = run_field_calibration(&set, &FieldCalOptions::default()).unwrap();
     // Noise alone leaves a gap of about a pixel: one update at most.
-    assert!(r.iterations.len() <= 2, "no gap to close: {:?}", r.iterations);
+    assert!(
+        r.iterations.len() <= 2,
+        "no gap to close: {:?}",
+        r.iterations
+    );
     assert!(dev(&r, "rig") < 0.8);
     let e = height_errors(&cfg, &r);
     assert!(e.iter().all(|&v| v < 0.5), "{e:?}");
@@ -157,7 +201,10 @@ fn scale_update_follows_the_paper_on_a_nonproportional_response() {
         }
         assert!(n < 40, "no convergence");
         let next = next_scale(&ks, k, f_l >= fr, 2.0);
-        assert!(if f_l >= fr { next > k } else { next < k }, "moves the right way");
+        assert!(
+            if f_l >= fr { next > k } else { next < k },
+            "moves the right way"
+        );
         k = next;
     }
     assert!((5..=12).contains(&n), "{n} calibrations");
@@ -180,7 +227,10 @@ fn marker_files_round_trip_and_bad_input_is_named() {
     assert_eq!(j.markers.len(), set.markers.len());
     for (a, b) in j.markers.iter().zip(&set.markers) {
         assert_eq!((a.pole, a.marker), (b.pole, b.marker));
-        assert!((a.right_px[1] - b.right_px[1]).abs() < 1e-9 && (a.ground_m[2] - b.ground_m[2]).abs() < 1e-9);
+        assert!(
+            (a.right_px[1] - b.right_px[1]).abs() < 1e-9
+                && (a.ground_m[2] - b.ground_m[2]).abs() < 1e-9
+        );
     }
 
     let mut text = set.to_csv();
@@ -200,7 +250,10 @@ fn marker_files_round_trip_and_bad_input_is_named() {
     one_row.markers.retain(|m| m.pole <= 5);
     let row = dir.path().join("row.csv");
     std::fs::write(&row, one_row.to_csv()).unwrap();
-    assert!(matches!(MarkerSet::load(&row), Err(FieldCalError::Invalid { .. })));
+    assert!(matches!(
+        MarkerSet::load(&row),
+        Err(FieldCalError::Invalid { .. })
+    ));
 }
 
 #[test]

@@ -3,12 +3,13 @@
 
 use linescout::capture::{FlightFolder, Pace, StereoFrame};
 use linescout::fieldcal::{
-    run_field_calibration, simulate_poles, write_tower_pairs, FieldCalOptions, PoleSim, PoleSimTruth,
+    run_field_calibration, simulate_poles, write_tower_pairs, FieldCalOptions, PoleSim,
+    PoleSimTruth,
 };
 use linescout::journal::{self, FindingKind, Record, Severity};
 use linescout::watch::{
-    Delivery, GroundSighting, LineStage, LineStageConfig, Outbox, StageAlarm, StageOutput, TowerConfig,
-    TowerGeometry, WatchError, WatchStage, Watcher,
+    Delivery, GroundSighting, LineStage, LineStageConfig, Outbox, StageAlarm, StageOutput,
+    TowerConfig, TowerGeometry, WatchError, WatchStage, Watcher,
 };
 use nalgebra::Point3;
 use std::io::{Read, Write};
@@ -29,7 +30,12 @@ fn calibrate(dir: &Path) -> PoleSimTruth {
 }
 
 /// A pair folder with `n` frames of the simulated tower view; a conductor from `a` to `b` when given.
-fn pair_folder(dir: &Path, n: usize, _truth: &PoleSimTruth, conductor: Option<(Point3<f64>, Point3<f64>)>) {
+fn pair_folder(
+    dir: &Path,
+    n: usize,
+    _truth: &PoleSimTruth,
+    conductor: Option<(Point3<f64>, Point3<f64>)>,
+) {
     write_tower_pairs(&PoleSim::default(), dir, n, conductor).unwrap();
 }
 
@@ -116,7 +122,11 @@ fn receiver(listener: TcpListener) -> mpsc::Receiver<(String, Vec<u8>)> {
                     let head = String::from_utf8_lossy(&buf[..i]).to_string();
                     let len: usize = head
                         .lines()
-                        .find_map(|l| l.to_ascii_lowercase().strip_prefix("content-length:").map(|v| v.trim().parse().unwrap()))
+                        .find_map(|l| {
+                            l.to_ascii_lowercase()
+                                .strip_prefix("content-length:")
+                                .map(|v| v.trim().parse().unwrap())
+                        })
                         .unwrap();
                     while buf.len() < i + 4 + len {
                         let n = s.read(&mut chunk).unwrap_or(0);
@@ -128,7 +138,8 @@ fn receiver(listener: TcpListener) -> mpsc::Receiver<(String, Vec<u8>)> {
                     break (head, buf[i + 4..].to_vec());
                 }
             };
-            let _ = s.write_all(b"HTTP/1.1 200 OK\r\nContent-Length: 0\r\nConnection: close\r\n\r\n");
+            let _ =
+                s.write_all(b"HTTP/1.1 200 OK\r\nContent-Length: 0\r\nConnection: close\r\n\r\n");
             if tx.send((head, body)).is_err() {
                 return;
             }
@@ -140,7 +151,13 @@ fn receiver(listener: TcpListener) -> mpsc::Receiver<(String, Vec<u8>)> {
 fn count(dir: &Path, ext: &str) -> usize {
     std::fs::read_dir(dir)
         .unwrap()
-        .filter(|e| e.as_ref().unwrap().path().extension().is_some_and(|x| x == ext))
+        .filter(|e| {
+            e.as_ref()
+                .unwrap()
+                .path()
+                .extension()
+                .is_some_and(|x| x == ext)
+        })
         .count()
 }
 
@@ -158,17 +175,37 @@ fn alarm_is_posted_with_its_evidence_and_journalled() {
     let mut w = Watcher::new(cfg, vec![Box::new(AlarmOn { on: 1 })]).unwrap();
     let t0 = std::time::Instant::now();
     let sum = w.run(&mut src, Arc::new(AtomicBool::new(false))).unwrap();
-    assert_eq!((sum.captures, sum.alarms, sum.alarms_delivered, sum.alarms_waiting), (3, 1, 1, 0), "{sum:?}");
+    assert_eq!(
+        (
+            sum.captures,
+            sum.alarms,
+            sum.alarms_delivered,
+            sum.alarms_waiting
+        ),
+        (3, 1, 1, 0),
+        "{sum:?}"
+    );
     // The schedule: three captures 50 ms apart.
     assert!(t0.elapsed() >= Duration::from_millis(100));
 
-    let (head, body) = rx.recv_timeout(Duration::from_secs(5)).expect("the centre got the alarm");
+    let (head, body) = rx
+        .recv_timeout(Duration::from_secs(5))
+        .expect("the centre got the alarm");
     assert!(head.starts_with("POST /alarms HTTP/1.1"), "{head}");
     assert!(head.contains("multipart/form-data; boundary="), "{head}");
     let text = String::from_utf8_lossy(&body);
-    assert!(text.contains("name=\"alarm\"") && text.contains("vegetation inside the clearance"), "alarm JSON part");
-    assert!(text.contains("name=\"evidence\"") && text.contains("image/jpeg"), "evidence part");
-    assert!(body.windows(3).any(|w| w == [0xFF, 0xD8, 0xFF]), "a JPEG in the body");
+    assert!(
+        text.contains("name=\"alarm\"") && text.contains("vegetation inside the clearance"),
+        "alarm JSON part"
+    );
+    assert!(
+        text.contains("name=\"evidence\"") && text.contains("image/jpeg"),
+        "evidence part"
+    );
+    assert!(
+        body.windows(3).any(|w| w == [0xFF, 0xD8, 0xFF]),
+        "a JPEG in the body"
+    );
     // The alarm JSON part parses and is located on the site.
     let start = text.find('{').unwrap();
     let end = text[start..].find("\r\n--").unwrap() + start;
@@ -176,10 +213,18 @@ fn alarm_is_posted_with_its_evidence_and_journalled() {
     assert_eq!(rec["frame"], 1);
     assert_eq!(rec["site"], "tower-7");
     assert!((rec["lat_deg"].as_f64().unwrap() - 47.3).abs() < 0.001);
-    assert!((rec["alt_m"].as_f64().unwrap() - 423.0).abs() < 0.01, "site alt + 3 m: {}", rec["alt_m"]);
+    assert!(
+        (rec["alt_m"].as_f64().unwrap() - 423.0).abs() < 0.01,
+        "site alt + 3 m: {}",
+        rec["alt_m"]
+    );
 
     let site = d.join("site");
-    assert_eq!(count(&site.join("outbox"), "json"), 0, "delivered alarms leave the outbox");
+    assert_eq!(
+        count(&site.join("outbox"), "json"),
+        0,
+        "delivered alarms leave the outbox"
+    );
     assert_eq!(count(&site.join("outbox/sent"), "json"), 1);
     assert_eq!(count(&site.join("outbox/sent"), "jpg"), 1);
     let j = journal::read(&site).unwrap();
@@ -204,7 +249,11 @@ fn centre_down_keeps_the_alarm_in_the_outbox_until_it_is_back() {
     let mut src = FlightFolder::open(&d.join("pairs"), Pace::Fast).unwrap();
     let mut w = Watcher::new(cfg, vec![Box::new(AlarmOn { on: 0 })]).unwrap();
     let sum = w.run(&mut src, Arc::new(AtomicBool::new(false))).unwrap();
-    assert_eq!((sum.alarms, sum.alarms_delivered, sum.alarms_waiting), (1, 0, 1), "{sum:?}");
+    assert_eq!(
+        (sum.alarms, sum.alarms_delivered, sum.alarms_waiting),
+        (1, 0, 1),
+        "{sum:?}"
+    );
     let outbox = d.join("site/outbox");
     assert_eq!(count(&outbox, "json"), 1);
     assert_eq!(count(&outbox, "jpg"), 1);
@@ -236,7 +285,10 @@ fn bad_config_is_named() {
     let p = tmp.path().join("tower.toml");
     std::fs::write(&p, "[site]\nname = 1\n").unwrap();
     let e = TowerConfig::load(&p).unwrap_err().to_string();
-    assert!(e.contains("tower.toml") && e.contains("tower.example.toml"), "{e}");
+    assert!(
+        e.contains("tower.toml") && e.contains("tower.example.toml"),
+        "{e}"
+    );
     // The shipped example parses.
     let ex = Path::new(env!("CARGO_MANIFEST_DIR")).join("tower.example.toml");
     TowerConfig::load(&ex).unwrap();
@@ -256,16 +308,28 @@ fn conductor_stage_measures_the_lowest_point_in_the_ground_frame() {
     let ground = linescout::fieldcal::GroundTransform::load(&d.join("ground.json")).unwrap();
     let geo = TowerGeometry::new(rig, ground, &cfg.site).unwrap();
     let mut src = FlightFolder::open(&d.join("pairs"), Pace::Fast).unwrap();
-    let linescout::capture::Next::Frame(f) = linescout::capture::StereoSource::next(&mut src) else {
+    let linescout::capture::Next::Frame(f) = linescout::capture::StereoSource::next(&mut src)
+    else {
         panic!("no frame")
     };
     let mut stage = LineStage::new(LineStageConfig::default());
     let out = stage.process(&f, &geo).unwrap();
-    assert!(!out.sightings.is_empty(), "the conductor is found and triangulated");
+    assert!(
+        !out.sightings.is_empty(),
+        "the conductor is found and triangulated"
+    );
     let s = &out.sightings[0];
     eprintln!("lowest point {:?}", s.point_ground_m);
     // The drawn end points may be cut by a few pixels; the lowest point is near the near end.
-    assert!((s.point_ground_m.z - b.z).abs() < 0.6, "lowest {:?} vs {b:?}", s.point_ground_m);
-    assert!((s.point_ground_m - b).norm() < 2.0, "lowest {:?} vs {b:?}", s.point_ground_m);
+    assert!(
+        (s.point_ground_m.z - b.z).abs() < 0.6,
+        "lowest {:?} vs {b:?}",
+        s.point_ground_m
+    );
+    assert!(
+        (s.point_ground_m - b).norm() < 2.0,
+        "lowest {:?} vs {b:?}",
+        s.point_ground_m
+    );
     assert_eq!(out.alarms.len(), 1, "5 m is below the 8 m default limit");
 }

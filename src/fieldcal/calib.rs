@@ -8,8 +8,8 @@ use super::{FieldCalError, FieldCalOptions, Result};
 use crate::cvx;
 use crate::stereo::CameraIntrinsics;
 use nalgebra::{
-    DMatrix, Isometry3, Matrix3, Matrix3x4, Point2, Point3, Rotation3, Translation3, UnitQuaternion,
-    Vector3,
+    DMatrix, Isometry3, Matrix3, Matrix3x4, Point2, Point3, Rotation3, Translation3,
+    UnitQuaternion, Vector3,
 };
 use opencv::calib3d;
 use opencv::core::{Mat, Point2f, Point3f, Size, TermCriteria, TermCriteria_Type, Vector};
@@ -47,7 +47,10 @@ fn dlt(obj: &[Point3<f64>], px: &[Point2<f64>]) -> Option<Matrix3x4<f64>> {
     let n = obj.len() as f64;
     let c3 = obj.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / n;
     let s3 = 3f64.sqrt() / (obj.iter().map(|p| (p.coords - c3).norm()).sum::<f64>() / n);
-    let c2 = px.iter().fold(nalgebra::Vector2::zeros(), |a, p| a + p.coords) / n;
+    let c2 = px
+        .iter()
+        .fold(nalgebra::Vector2::zeros(), |a, p| a + p.coords)
+        / n;
     let s2 = 2f64.sqrt() / (px.iter().map(|p| (p.coords - c2).norm()).sum::<f64>() / n);
     let mut a = DMatrix::<f64>::zeros(2 * obj.len(), 12);
     for (i, (p, q)) in obj.iter().zip(px).enumerate() {
@@ -101,12 +104,24 @@ pub fn calibrate_camera(
     k: f64,
 ) -> Result<CameraCal> {
     if obj.len() != px.len() || obj.len() < 6 {
-        return Err(calib_err(camera, format!("{} markers; need at least 6", px.len())));
+        return Err(calib_err(
+            camera,
+            format!("{} markers; need at least 6", px.len()),
+        ));
     }
     let scaled: Vec<Point2<f64>> = px.iter().map(|p| Point2::new(k * p.x, k * p.y)).collect();
-    let p = dlt(obj, &scaled).ok_or_else(|| calib_err(camera, "the DLT is degenerate (markers coplanar or repeated?)"))?;
-    let mut k0 = k_from_projection(&p)
-        .ok_or_else(|| calib_err(camera, "the DLT gave no valid camera matrix; check the marker pixels"))?;
+    let p = dlt(obj, &scaled).ok_or_else(|| {
+        calib_err(
+            camera,
+            "the DLT is degenerate (markers coplanar or repeated?)",
+        )
+    })?;
+    let mut k0 = k_from_projection(&p).ok_or_else(|| {
+        calib_err(
+            camera,
+            "the DLT gave no valid camera matrix; check the marker pixels",
+        )
+    })?;
     // Square pixels and no skew (the guess must satisfy the constraints the refinement keeps fixed).
     let f = 0.5 * (k0[(0, 0)] + k0[(1, 1)]);
     k0[(0, 0)] = f;

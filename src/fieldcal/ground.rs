@@ -86,8 +86,8 @@ impl GroundTransform {
             path: path.to_path_buf(),
             source,
         };
-        let text = serde_json::to_string_pretty(self)
-            .map_err(|e| FieldCalError::Ground(e.to_string()))?;
+        let text =
+            serde_json::to_string_pretty(self).map_err(|e| FieldCalError::Ground(e.to_string()))?;
         let tmp = path.with_extension("json.tmp");
         std::fs::write(&tmp, text + "\n").map_err(io)?;
         std::fs::rename(&tmp, path).map_err(io)
@@ -109,7 +109,12 @@ impl GroundTransform {
                 reason: format!("format {:?}, expected {GROUND_FORMAT:?}", g.format),
             });
         }
-        let finite = g.rotation.iter().flatten().chain(&g.translation_m).all(|v| v.is_finite());
+        let finite = g
+            .rotation
+            .iter()
+            .flatten()
+            .chain(&g.translation_m)
+            .all(|v| v.is_finite());
         let r = Matrix3::from_fn(|i, j| g.rotation[i][j]);
         if !finite || (r * r.transpose() - Matrix3::identity()).norm() > 1e-6 {
             return Err(FieldCalError::Invalid {
@@ -144,23 +149,36 @@ pub fn pole_deviations(
     deviations(&moved, truth, groups)
 }
 
-fn deviations(moved: &[Point3<f64>], truth: &[Point3<f64>], groups: &[(u32, Vec<usize>)]) -> Vec<f64> {
+fn deviations(
+    moved: &[Point3<f64>],
+    truth: &[Point3<f64>],
+    groups: &[(u32, Vec<usize>)],
+) -> Vec<f64> {
     groups
         .iter()
         .map(|(_, idx)| {
-            let s: f64 = idx.iter().map(|&i| (moved[i] - truth[i]).norm_squared()).sum();
+            let s: f64 = idx
+                .iter()
+                .map(|&i| (moved[i] - truth[i]).norm_squared())
+                .sum();
             (s / idx.len().max(1) as f64).sqrt()
         })
         .collect()
 }
 
 /// Least-squares rigid fit (Kabsch): the start of the minimax fit and the comparison in the report.
-pub fn fit_least_squares(points_in_left_cam: &[Point3<f64>], truth: &[Point3<f64>]) -> Result<GroundTransform> {
+pub fn fit_least_squares(
+    points_in_left_cam: &[Point3<f64>],
+    truth: &[Point3<f64>],
+) -> Result<GroundTransform> {
     if points_in_left_cam.len() != truth.len() || truth.len() < 3 {
         return Err(FieldCalError::Ground("need at least 3 point pairs".into()));
     }
     let n = truth.len() as f64;
-    let cp = points_in_left_cam.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / n;
+    let cp = points_in_left_cam
+        .iter()
+        .fold(Vector3::zeros(), |a, p| a + p.coords)
+        / n;
     let cq = truth.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / n;
     let mut h = Matrix3::zeros();
     for (p, q) in points_in_left_cam.iter().zip(truth) {
@@ -169,7 +187,11 @@ pub fn fit_least_squares(points_in_left_cam: &[Point3<f64>], truth: &[Point3<f64
     let svd = h.svd(true, true);
     let (u, vt) = match (svd.u, svd.v_t) {
         (Some(u), Some(vt)) => (u, vt),
-        _ => return Err(FieldCalError::Ground("SVD failed (degenerate points)".into())),
+        _ => {
+            return Err(FieldCalError::Ground(
+                "SVD failed (degenerate points)".into(),
+            ))
+        }
     };
     let v = vt.transpose();
     let d = (v * u.transpose()).determinant().signum();
@@ -182,7 +204,10 @@ pub fn fit_least_squares(points_in_left_cam: &[Point3<f64>], truth: &[Point3<f64
         Translation3::from(t),
         UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)),
     );
-    Ok(GroundTransform::from_isometry(&iso, "least squares (Kabsch)"))
+    Ok(GroundTransform::from_isometry(
+        &iso,
+        "least squares (Kabsch)",
+    ))
 }
 
 /// Minimax (Chebyshev) fit of the pole deviations, started at `start`.
@@ -204,10 +229,16 @@ pub fn fit_minimax(
             .map(|p| Point3::from(r * (p.coords - c) + c + dt))
             .collect()
     };
-    let hmax = |x: &[f64; 6]| deviations(&apply(x), truth, groups).into_iter().fold(0.0, f64::max);
+    let hmax = |x: &[f64; 6]| {
+        deviations(&apply(x), truth, groups)
+            .into_iter()
+            .fold(0.0, f64::max)
+    };
     let h0 = hmax(&[0.0; 6]);
     if !h0.is_finite() {
-        return Err(FieldCalError::Ground("non-finite pole deviations (check the reconstruction)".into()));
+        return Err(FieldCalError::Ground(
+            "non-finite pole deviations (check the reconstruction)".into(),
+        ));
     }
     let mut x = [0.0; 6];
     let mut iterations = 0;
@@ -219,7 +250,8 @@ pub fn fit_minimax(
                 let h = deviations(&apply(x), truth, groups);
                 let m = h.iter().cloned().fold(0.0, f64::max);
                 let rms = (h.iter().map(|v| v * v).sum::<f64>() / h.len().max(1) as f64).sqrt();
-                m + h.iter().map(|v| (tau * (v - m)).exp()).sum::<f64>().ln() / tau + tie_break * rms
+                m + h.iter().map(|v| (tau * (v - m)).exp()).sum::<f64>().ln() / tau
+                    + tie_break * rms
             };
             iterations += bfgs(&f, &mut x, 200);
             tau *= 4.0;
@@ -235,7 +267,10 @@ pub fn fit_minimax(
     let r0 = iso0.rotation.to_rotation_matrix();
     let rot = r * r0;
     let t = r * (iso0.translation.vector - c) + c + dt;
-    let iso = Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_rotation_matrix(&rot));
+    let iso = Isometry3::from_parts(
+        Translation3::from(t),
+        UnitQuaternion::from_rotation_matrix(&rot),
+    );
     let mut transform = GroundTransform::from_isometry(
         &iso,
         &format!("minimax (Chebyshev) of the pole deviations + {tie_break} x RMS tie-break: log-sum-exp continuation + BFGS"),

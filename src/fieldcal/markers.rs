@@ -60,7 +60,10 @@ impl MarkerSet {
             path: path.to_path_buf(),
             source,
         })?;
-        let mut set = if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("json")) {
+        let mut set = if path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("json"))
+        {
             serde_json::from_str::<MarkerSet>(&text).map_err(|e| FieldCalError::Parse {
                 path: path.to_path_buf(),
                 line: e.line(),
@@ -200,7 +203,10 @@ impl MarkerSet {
         }
         // All markers on one vertical plane cannot fix a general camera (DLT needs non-coplanar points).
         let g: Vec<Point3<f64>> = self.markers.iter().map(|m| m.ground_point()).collect();
-        let c = g.iter().fold(nalgebra::Vector3::zeros(), |a, p| a + p.coords) / g.len() as f64;
+        let c = g
+            .iter()
+            .fold(nalgebra::Vector3::zeros(), |a, p| a + p.coords)
+            / g.len() as f64;
         let mut cov = nalgebra::Matrix3::zeros();
         for p in &g {
             let d = p.coords - c;

@@ -190,14 +190,19 @@ pub fn run_field_calibration(set: &MarkerSet, opt: &FieldCalOptions) -> Result<F
     let right_scaled = &eq.last;
     // Extrinsics between the cameras from their poses in the ground frame: right_cam_from_left_cam.
     let rig_from = |right: &CameraCal, k: f64| -> Result<StereoRig> {
-        let r = right.cam_from_ground.rotation.to_rotation_matrix().into_inner()
+        let r = right
+            .cam_from_ground
+            .rotation
+            .to_rotation_matrix()
+            .into_inner()
             * left
                 .cam_from_ground
                 .rotation
                 .to_rotation_matrix()
                 .into_inner()
                 .transpose();
-        let t = right.cam_from_ground.translation.vector - r * left.cam_from_ground.translation.vector;
+        let t =
+            right.cam_from_ground.translation.vector - r * left.cam_from_ground.translation.vector;
         Ok(StereoRig::new(
             set.image_width,
             set.image_height,
@@ -230,8 +235,16 @@ pub fn run_field_calibration(set: &MarkerSet, opt: &FieldCalOptions) -> Result<F
     let p0 = recon_paper(&right_initial.intrinsics, 1.0);
     let p1 = recon_paper(&right_scaled.intrinsics, eq.k);
     for (name, what, pts) in [
-        ("paper_initial", "eq. (2), first calibration (focal gap)", &p0),
-        ("paper_equalised", "eq. (2), after the scale-factor iteration", &p1),
+        (
+            "paper_initial",
+            "eq. (2), first calibration (focal gap)",
+            &p0,
+        ),
+        (
+            "paper_equalised",
+            "eq. (2), after the scale-factor iteration",
+            &p1,
+        ),
     ] {
         if pts.iter().any(|p| !p.coords.iter().all(|v| v.is_finite())) {
             return Err(FieldCalError::Ground(format!(

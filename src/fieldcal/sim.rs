@@ -131,7 +131,9 @@ pub fn simulate_poles(cfg: &PoleSim) -> (MarkerSet, PoleSimTruth) {
         Translation3::from(c_left),
         UnitQuaternion::from_rotation_matrix(&r_gl),
     );
-    let mis = Rotation3::new(Vector3::from(cfg.right_misalignment_deg.map(f64::to_radians)));
+    let mis = Rotation3::new(Vector3::from(
+        cfg.right_misalignment_deg.map(f64::to_radians),
+    ));
     let c_right = c_left + r_gl * Vector3::new(cfg.baseline_m, 0.0, 0.0);
     let ground_from_right = Isometry3::from_parts(
         Translation3::from(c_right),
@@ -218,7 +220,11 @@ pub fn write_tower_pairs(
         {
             let base = Mat::new_rows_cols_with_default(h, w, CV_8UC3, Scalar::all(165.0))?;
             let mut noise = Mat::new_rows_cols_with_default(h, w, CV_8UC3, Scalar::all(0.0))?;
-            core::set_rng_seed((cfg.seed as i32).wrapping_mul(7919).wrapping_add((2 * i + k) as i32))?;
+            core::set_rng_seed(
+                (cfg.seed as i32)
+                    .wrapping_mul(7919)
+                    .wrapping_add((2 * i + k) as i32),
+            )?;
             core::randn(&mut noise, &Scalar::all(0.0), &Scalar::all(6.0))?;
             let mut img = Mat::default();
             core::add(&base, &noise, &mut img, &core::no_array(), -1)?;
@@ -232,7 +238,15 @@ pub fn write_tower_pairs(
                     })
                     .collect();
                 for seg in pts.windows(2) {
-                    imgproc::line(&mut img, seg[0], seg[1], Scalar::all(40.0), 3, imgproc::LINE_AA, 0)?;
+                    imgproc::line(
+                        &mut img,
+                        seg[0],
+                        seg[1],
+                        Scalar::all(40.0),
+                        3,
+                        imgproc::LINE_AA,
+                        0,
+                    )?;
                 }
             }
             imgs.push(img);

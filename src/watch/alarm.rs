@@ -77,7 +77,8 @@ impl HttpUrl {
         let (host, port) = match hostport.rsplit_once(':') {
             Some((h, p)) => (
                 h,
-                p.parse::<u16>().map_err(|_| bad("the port is not a number"))?,
+                p.parse::<u16>()
+                    .map_err(|_| bad("the port is not a number"))?,
             ),
             None => (hostport, 80),
         };
@@ -103,7 +104,11 @@ pub struct Delivery {
 }
 
 /// One multipart POST; Ok on a 2xx status.
-pub fn post_alarm(d: &Delivery, record_json: &[u8], jpeg: Option<(&str, &[u8])>) -> Result<u16, AlarmError> {
+pub fn post_alarm(
+    d: &Delivery,
+    record_json: &[u8],
+    jpeg: Option<(&str, &[u8])>,
+) -> Result<u16, AlarmError> {
     let url = HttpUrl::parse(&d.url)?;
     let err = |reason: String| AlarmError::Post {
         url: d.url.clone(),
@@ -114,9 +119,12 @@ pub fn post_alarm(d: &Delivery, record_json: &[u8], jpeg: Option<(&str, &[u8])>)
         .map_err(|e| err(format!("cannot resolve host: {e}")))?
         .next()
         .ok_or_else(|| err("host resolves to no address".into()))?;
-    let mut s = TcpStream::connect_timeout(&addr, d.timeout).map_err(|e| err(format!("connect: {e}")))?;
-    s.set_read_timeout(Some(d.timeout)).map_err(|e| err(e.to_string()))?;
-    s.set_write_timeout(Some(d.timeout)).map_err(|e| err(e.to_string()))?;
+    let mut s =
+        TcpStream::connect_timeout(&addr, d.timeout).map_err(|e| err(format!("connect: {e}")))?;
+    s.set_read_timeout(Some(d.timeout))
+        .map_err(|e| err(e.to_string()))?;
+    s.set_write_timeout(Some(d.timeout))
+        .map_err(|e| err(e.to_string()))?;
     let boundary = "linescout-alarm-7d1f0c9a";
     let mut body = Vec::new();
     body.extend_from_slice(
@@ -165,7 +173,12 @@ pub fn post_alarm(d: &Delivery, record_json: &[u8], jpeg: Option<(&str, &[u8])>)
         .split_whitespace()
         .nth(1)
         .and_then(|c| c.parse::<u16>().ok())
-        .ok_or_else(|| err(format!("not an HTTP answer: {:?}", line.lines().next().unwrap_or(""))))?;
+        .ok_or_else(|| {
+            err(format!(
+                "not an HTTP answer: {:?}",
+                line.lines().next().unwrap_or("")
+            ))
+        })?;
     if (200..300).contains(&status) {
         Ok(status)
     } else {
@@ -203,7 +216,10 @@ impl Outbox {
     /// `delivery` None: alarms are only kept (no centre configured).
     pub fn open(dir: &Path, delivery: Option<Delivery>) -> Result<Self, AlarmError> {
         for d in [dir.to_path_buf(), dir.join("sent")] {
-            std::fs::create_dir_all(&d).map_err(|source| AlarmError::Io { path: d.clone(), source })?;
+            std::fs::create_dir_all(&d).map_err(|source| AlarmError::Io {
+                path: d.clone(),
+                source,
+            })?;
         }
         Ok(Self {
             dir: dir.to_path_buf(),
@@ -216,12 +232,20 @@ impl Outbox {
     }
 
     /// Keep an alarm (and its evidence) durably; `record.evidence` is set here.
-    pub fn put(&self, mut record: AlarmRecord, jpeg: Option<&[u8]>) -> Result<AlarmRecord, AlarmError> {
+    pub fn put(
+        &self,
+        mut record: AlarmRecord,
+        jpeg: Option<&[u8]>,
+    ) -> Result<AlarmRecord, AlarmError> {
         // Never overwrite a kept or sent alarm: make the id unique within the outbox.
         let base = record.id.clone();
         let mut n = 1;
         while self.dir.join(format!("{}.json", record.id)).exists()
-            || self.dir.join("sent").join(format!("{}.json", record.id)).exists()
+            || self
+                .dir
+                .join("sent")
+                .join(format!("{}.json", record.id))
+                .exists()
         {
             n += 1;
             record.id = format!("{base}-{n}");
@@ -309,7 +333,10 @@ impl Outbox {
             }
         };
         let jpeg = match &record.evidence {
-            Some(name) => Some((name.clone(), std::fs::read(self.dir.join(name)).map_err(io)?)),
+            Some(name) => Some((
+                name.clone(),
+                std::fs::read(self.dir.join(name)).map_err(io)?,
+            )),
             None => None,
         };
         let mut last = None;
@@ -317,7 +344,11 @@ impl Outbox {
             if attempt > 0 {
                 std::thread::sleep(d.backoff * attempt);
             }
-            match post_alarm(d, &json, jpeg.as_ref().map(|(n, b)| (n.as_str(), b.as_slice()))) {
+            match post_alarm(
+                d,
+                &json,
+                jpeg.as_ref().map(|(n, b)| (n.as_str(), b.as_slice())),
+            ) {
                 Ok(status) => {
                     tracing::info!(id = %record.id, status, "alarm delivered to the monitoring centre");
                     let sent = self.dir.join("sent");

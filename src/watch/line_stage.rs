@@ -74,7 +74,11 @@ impl WatchStage for LineStage {
         "lines"
     }
 
-    fn process(&mut self, frame: &StereoFrame, geo: &TowerGeometry) -> Result<StageOutput, WatchError> {
+    fn process(
+        &mut self,
+        frame: &StereoFrame,
+        geo: &TowerGeometry,
+    ) -> Result<StageOutput, WatchError> {
         let err = |reason: String| WatchError::Stage {
             stage: "lines".into(),
             frame: frame.index,
@@ -97,11 +101,16 @@ impl WatchStage for LineStage {
                 cl.endpoints[0][1].max(cl.endpoints[1][1]),
             );
             let n = self.cfg.samples.max(2);
-            let rows: Vec<f64> = (0..n).map(|i| y0 + (y1 - y0) * i as f64 / (n - 1) as f64).collect();
+            let rows: Vec<f64> = (0..n)
+                .map(|i| y0 + (y1 - y0) * i as f64 / (n - 1) as f64)
+                .collect();
             let best = dr
                 .conductors
                 .iter()
-                .filter(|cr| angle_diff(cl.theta_rad, cr.theta_rad) <= self.cfg.max_angle_diff_deg.to_radians())
+                .filter(|cr| {
+                    angle_diff(cl.theta_rad, cr.theta_rad)
+                        <= self.cfg.max_angle_diff_deg.to_radians()
+                })
                 .filter(|cr| {
                     rows.iter().all(|&y| match (x_at(cl, y), x_at(cr, y)) {
                         (Some(a), Some(b)) => (d_min..=d_max).contains(&(a - b)),
@@ -109,19 +118,30 @@ impl WatchStage for LineStage {
                     })
                 })
                 .min_by(|a, b| {
-                    angle_diff(cl.theta_rad, a.theta_rad).total_cmp(&angle_diff(cl.theta_rad, b.theta_rad))
+                    angle_diff(cl.theta_rad, a.theta_rad)
+                        .total_cmp(&angle_diff(cl.theta_rad, b.theta_rad))
                 });
             let Some(cr) = best else { continue };
             let mut pts = Vec::new();
             for &y in &rows {
-                let (Some(xl), Some(xr)) = (x_at(cl, y), x_at(cr, y)) else { continue };
-                if let Some(t) = geo.rig.triangulate_rectified(&Point2::new(xl, y), &Point2::new(xr, y)) {
+                let (Some(xl), Some(xr)) = (x_at(cl, y), x_at(cr, y)) else {
+                    continue;
+                };
+                if let Some(t) = geo
+                    .rig
+                    .triangulate_rectified(&Point2::new(xl, y), &Point2::new(xr, y))
+                {
                     if t.in_front {
-                        pts.push((geo.ground_from_left_cam(&t.point_in_left_cam), xl - xr, t.point_in_rect.z));
+                        pts.push((
+                            geo.ground_from_left_cam(&t.point_in_left_cam),
+                            xl - xr,
+                            t.point_in_rect.z,
+                        ));
                     }
                 }
             }
-            let Some(&(low, disp, z_cam)) = pts.iter().min_by(|a, b| a.0.z.total_cmp(&b.0.z)) else {
+            let Some(&(low, disp, z_cam)) = pts.iter().min_by(|a, b| a.0.z.total_cmp(&b.0.z))
+            else {
                 continue;
             };
             // Depth 1-σ for a 0.5 px disparity error: σ_Z = Z² σ_d / (f b).

@@ -153,7 +153,8 @@ impl TowerConfig {
             reason,
         };
         let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
-        let mut c: Self = toml::from_str(&text).map_err(|e| err(format!("{e}; see tower.example.toml")))?;
+        let mut c: Self =
+            toml::from_str(&text).map_err(|e| err(format!("{e}; see tower.example.toml")))?;
         let base = path.parent().unwrap_or(Path::new("."));
         let abs = |p: &mut PathBuf| {
             if p.is_relative() {
@@ -169,13 +170,18 @@ impl TowerConfig {
         if !(c.schedule.interval_s >= 0.0 && c.schedule.interval_s.is_finite()) {
             return Err(err("schedule.interval_s must be ≥ 0".into()));
         }
-        if !(c.alarm.timeout_s > 0.0) || c.alarm.attempts == 0 || !(c.alarm.backoff_s >= 0.0) {
-            return Err(err("alarm: timeout_s > 0, attempts ≥ 1, backoff_s ≥ 0".into()));
+        let timing_ok = c.alarm.timeout_s > 0.0 && c.alarm.backoff_s >= 0.0; // false for NaN too
+        if !timing_ok || c.alarm.attempts == 0 {
+            return Err(err(
+                "alarm: timeout_s > 0, attempts ≥ 1, backoff_s ≥ 0".into()
+            ));
         }
         if !c.alarm.url.is_empty() {
             alarm::HttpUrl::parse(&c.alarm.url).map_err(|e| err(e.to_string()))?;
         }
-        let ok_geo = c.site.lat_deg.abs() <= 90.0 && c.site.lon_deg.abs() <= 180.0 && c.site.alt_m.is_finite();
+        let ok_geo = c.site.lat_deg.abs() <= 90.0
+            && c.site.lon_deg.abs() <= 180.0
+            && c.site.alt_m.is_finite();
         if !ok_geo {
             return Err(err("site: lat_deg within ±90, lon_deg within ±180".into()));
         }
@@ -248,7 +254,11 @@ pub struct StageOutput {
 /// A detection stage run on each scheduled capture, in the field-calibrated ground frame.
 pub trait WatchStage: Send {
     fn name(&self) -> &str;
-    fn process(&mut self, frame: &StereoFrame, geo: &TowerGeometry) -> Result<StageOutput, WatchError>;
+    fn process(
+        &mut self,
+        frame: &StereoFrame,
+        geo: &TowerGeometry,
+    ) -> Result<StageOutput, WatchError>;
 }
 
 /// Counters of a run.
@@ -313,7 +323,11 @@ impl Watcher {
     }
 
     /// Run until the schedule's capture count, the end of the source, or `stop`. Writes the report at the end.
-    pub fn run(&mut self, source: &mut dyn StereoSource, stop: Arc<AtomicBool>) -> Result<WatchSummary, WatchError> {
+    pub fn run(
+        &mut self,
+        source: &mut dyn StereoSource,
+        stop: Arc<AtomicBool>,
+    ) -> Result<WatchSummary, WatchError> {
         let mut sum = WatchSummary {
             journal_dir: self.cfg.output.dir.display().to_string(),
             ..Default::default()
@@ -383,7 +397,14 @@ impl Watcher {
                 let g = self.geo.geodetic_from_ground(&s.point_ground_m);
                 let mut attrs = s.attrs.clone();
                 if let Some(o) = attrs.as_object_mut() {
-                    o.insert("ground_m".into(), serde_json::json!([s.point_ground_m.x, s.point_ground_m.y, s.point_ground_m.z]));
+                    o.insert(
+                        "ground_m".into(),
+                        serde_json::json!([
+                            s.point_ground_m.x,
+                            s.point_ground_m.y,
+                            s.point_ground_m.z
+                        ]),
+                    );
                     o.insert("stage".into(), serde_json::json!(name));
                 }
                 let id = self.journal.add_sighting(journal::Sighting {
@@ -420,12 +441,22 @@ impl Watcher {
     ) -> Result<(), WatchError> {
         self.seq += 1;
         let t_us = frame.t_us as i64;
-        let about = a.sighting.and_then(|i| Some((out.sightings.get(i)?, ids.get(i)?)));
+        let about = a
+            .sighting
+            .and_then(|i| Some((out.sightings.get(i)?, ids.get(i)?)));
         let mut buf = opencv::core::Vector::<u8>::new();
-        let jpeg = match opencv::imgcodecs::imencode(".jpg", frame.left.as_ref(), &mut buf, &opencv::core::Vector::new()) {
+        let jpeg = match opencv::imgcodecs::imencode(
+            ".jpg",
+            frame.left.as_ref(),
+            &mut buf,
+            &opencv::core::Vector::new(),
+        ) {
             Ok(true) => Some(buf.to_vec()),
             _ => {
-                tracing::warn!(frame = frame.index, "evidence JPEG could not be encoded; alarm sent without image");
+                tracing::warn!(
+                    frame = frame.index,
+                    "evidence JPEG could not be encoded; alarm sent without image"
+                );
                 None
             }
         };
@@ -436,7 +467,8 @@ impl Watcher {
             t_us,
         });
         if let Some(j) = &jpeg {
-            self.journal.write_evidence(&format!("alarm_{}", frame.index), j, gps)?;
+            self.journal
+                .write_evidence(&format!("alarm_{}", frame.index), j, gps)?;
         }
         self.journal.append(&Record::Alarm {
             t_us,
@@ -446,7 +478,12 @@ impl Watcher {
         })?;
         let record = AlarmRecord {
             // Creation time, not the frame stamp: a replayed or restarted source must not reuse an id.
-            id: format!("{:020}-{}-{:04}", now_us(), sanitize(&self.cfg.site.name), self.seq),
+            id: format!(
+                "{:020}-{}-{:04}",
+                now_us(),
+                sanitize(&self.cfg.site.name),
+                self.seq
+            ),
             site: self.cfg.site.name.clone(),
             t_us,
             frame: frame.index,
@@ -456,7 +493,8 @@ impl Watcher {
             lat_deg: about.map(|(_, (_, g))| g.lat_deg),
             lon_deg: about.map(|(_, (_, g))| g.lon_deg),
             alt_m: about.map(|(_, (_, g))| g.alt_m),
-            ground_m: about.map(|(s, _)| [s.point_ground_m.x, s.point_ground_m.y, s.point_ground_m.z]),
+            ground_m: about
+                .map(|(s, _)| [s.point_ground_m.x, s.point_ground_m.y, s.point_ground_m.z]),
             finding_id: about.map(|(_, (id, _))| id.clone()),
             attrs: a.attrs.clone(),
             evidence: None,
@@ -469,7 +507,13 @@ impl Watcher {
 
 fn sanitize(s: &str) -> String {
     s.chars()
-        .map(|c| if c.is_ascii_alphanumeric() || c == '-' { c } else { '_' })
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' {
+                c
+            } else {
+                '_'
+            }
+        })
         .collect()
 }
 
