@@ -31,7 +31,7 @@ use std::path::PathBuf;
 /// Everything that can go wrong in the field calibration. Messages name the file or pole and say what to do.
 #[derive(Debug, thiserror::Error)]
 pub enum FieldCalError {
-    #[error("cannot read {path}: {source}")]
+    #[error("cannot read or write {path}")]
     Io {
         path: PathBuf,
         source: std::io::Error,
