@@ -10,6 +10,7 @@ mod cmd_bench;
 mod cmd_depth;
 mod cmd_detect;
 mod cmd_eval;
+mod cmd_fly;
 mod cmd_journal;
 mod cmd_lines;
 mod cmd_pipe;
@@ -78,6 +79,9 @@ enum Cmd {
     },
     /// Run the pipeline on a recorded flight: journal, overlay frames and report into <flight>/run/.
     Replay(cmd_pipe::ReplayArgs),
+    /// Fly: live cameras + MAVLink link → pipeline, video streams (RTP/H.264, MJPEG), camera protocol,
+    /// STATUSTEXT, journal and report at landing (see linescout.example.toml).
+    Fly(cmd_fly::FlyArgs),
 }
 
 #[derive(Args)]
@@ -182,6 +186,7 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Report { dir, out, json } => report(dir, out, json),
         Cmd::Sim { cmd } => cmd_sim::run(cmd),
         Cmd::Replay(a) => cmd_pipe::replay(a),
+        Cmd::Fly(a) => cmd_fly::fly(a),
     }
 }
 

@@ -8,6 +8,8 @@
 //! Not built yet: live V4L2/UVC or GStreamer cameras through OpenCV `VideoCapture` (needs the `videoio`
 //! feature), the live simulator source, recording pairs to `flight_logs/<flight>/`.
 
+pub mod live;
+
 use opencv::core::Mat;
 use opencv::imgcodecs;
 use opencv::prelude::*;

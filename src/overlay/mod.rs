@@ -431,6 +431,8 @@ pub struct OverlaySink {
     dir: PathBuf,
     ext: &'static str,
     every: u64,
+    /// Of the composed frames, every N-th goes to disk (0 = none; the video outputs get them all).
+    disk_every: u64,
     seen: u64,
     track: Vec<(f64, f64)>,
     health: Option<Health>,
@@ -452,6 +454,7 @@ impl OverlaySink {
             dir: dir.to_path_buf(),
             ext: "jpg",
             every: every.max(1),
+            disk_every: 1,
             seen: 0,
             track: Vec::new(),
             health: None,
@@ -470,6 +473,12 @@ impl OverlaySink {
         self
     }
     /// Also send every composed frame to `out` (window, stream).
+    /// Write only every `n`-th composed frame to disk (0 = none) while the outputs get every one.
+    pub fn with_disk_every(mut self, n: u64) -> Self {
+        self.disk_every = n;
+        self
+    }
+
     pub fn with_output(mut self, out: Box<dyn VideoOut>) -> Self {
         self.outputs.push(out);
         self
@@ -513,6 +522,11 @@ impl Sink for OverlaySink {
             if let Err(e) = o.push(&img, r.index, r.t_us) {
                 tracing::warn!(output = o.name(), "video output failed: {e}");
             }
+        }
+        let composed = (self.seen - 1) / self.every;
+        if self.disk_every == 0 || composed % self.disk_every != 0 {
+            self.compose_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+            return Ok(());
         }
         let path = self.dir.join(format!("{:06}.{}", r.index, self.ext));
         let mut buf = Vector::<u8>::new();

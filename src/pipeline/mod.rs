@@ -11,6 +11,8 @@
 //! `detect::InsulatorDetector::detect` does saliency and the skeleton search in one call, so they share
 //! one thread. See `docs/pipeline.md`.
 
+pub mod live_telemetry;
+pub mod mavlink_sink;
 pub mod replay;
 pub mod sink;
 pub mod telemetry;
@@ -615,6 +617,8 @@ impl Stages {
 struct Output {
     sinks: Vec<Box<dyn Sink>>,
     landing: Option<u64>,
+    /// Asked again each frame until it reports a landing (a live flight lands while running).
+    telemetry: Arc<dyn TelemetrySource>,
     landed_done: bool,
     processed: u64,
     last_t_us: u64,
@@ -629,10 +633,11 @@ struct Output {
 }
 
 impl Output {
-    fn new(sinks: Vec<Box<dyn Sink>>, landing: Option<u64>) -> Self {
+    fn new(sinks: Vec<Box<dyn Sink>>, telemetry: Arc<dyn TelemetrySource>) -> Self {
         Self {
             sinks,
-            landing,
+            landing: telemetry.landing_t_us(),
+            telemetry,
             landed_done: false,
             processed: 0,
             last_t_us: 0,
@@ -712,6 +717,9 @@ impl Output {
         };
         self.call(|s| s.on_health(&health));
         self.call(|s| s.on_frame_result(r));
+        if self.landing.is_none() {
+            self.landing = self.telemetry.landing_t_us();
+        }
         if let (Some(tl), false) = (self.landing, self.landed_done) {
             if r.t_us >= tl {
                 self.landed_done = true;
@@ -941,7 +949,7 @@ impl Pipeline {
             })?
         };
 
-        let mut out = Output::new(sinks, stages.telemetry.landing_t_us());
+        let mut out = Output::new(sinks, stages.telemetry.clone());
         for r in r3 {
             while let Ok((idx, evs, als)) = ev_rx.try_recv() {
                 out.events(&evs, &als);
@@ -987,7 +995,7 @@ impl Pipeline {
             skipped: AtomicU64::new(0),
             dropped: (0..4).map(|_| Arc::new(AtomicU64::new(0))).collect(),
         };
-        let mut out = Output::new(sinks, stages.telemetry.landing_t_us());
+        let mut out = Output::new(sinks, stages.telemetry.clone());
         let mut ps = PositionState::default();
         let (mut ld, mut lde, mut lp) = (Vec::new(), Vec::new(), Vec::new());
         while !stop.load(Ordering::Acquire) {

@@ -1,6 +1,8 @@
 //! A live MAVLink component: one thread reads the link, records a tlog, feeds the [`Store`] and publishes
 //! a [`Snapshot`] that real-time readers load without locking (`arc-swap`); the same thread sends our
-//! HEARTBEAT (onboard controller) once a second and any queued STATUSTEXT.
+//! HEARTBEAT (onboard controller) once a second and any queued STATUSTEXT. Other components living on the
+//! same link (the video module's camera component) send through [`Node::send_as`] and read the frames they
+//! care about through [`Node::subscribe`], so one process owns the link.
 
 use super::frame::{self, Decoder};
 use super::link::{self, Address};
@@ -64,15 +66,23 @@ pub struct NodeReport {
     pub error: Option<String>,
 }
 
+/// Frames a subscriber wants (by message id) and where they go.
+type Subscribers = std::sync::Mutex<Vec<(Vec<u32>, Sender<frame::Frame>)>>;
+
 struct Shared {
     snapshot: ArcSwap<Snapshot>,
     store: RwLock<Store>,
+    subscribers: Subscribers,
 }
+
+/// Frames kept per subscriber before new ones are dropped (the reader thread never waits on one).
+const SUBSCRIBER_QUEUE: usize = 64;
 
 pub struct Node {
     shared: Arc<Shared>,
     stop: Arc<AtomicBool>,
-    out: Sender<MavMessage>,
+    /// (component id to send as — `None`: the node's own — and the message).
+    out: Sender<(Option<u8>, MavMessage)>,
     thread: Option<JoinHandle<NodeReport>>,
 }
 
@@ -84,6 +94,7 @@ impl Node {
         let shared = Arc::new(Shared {
             snapshot: ArcSwap::from_pointee(Snapshot::default()),
             store: RwLock::new(Store::new(cfg.store)),
+            subscribers: Default::default(),
         });
         let stop = Arc::new(AtomicBool::new(false));
         let (tx, rx) = crossbeam_channel::unbounded();
@@ -124,8 +135,31 @@ impl Node {
     /// Queues a STATUSTEXT (split into 50-byte chunks with MAVLink 2 chunk ids when longer).
     pub fn send_statustext(&self, severity: MavSeverity, text: &str) {
         for m in statustext_messages(severity, text, rand_id()) {
-            let _ = self.out.send(m);
+            let _ = self.out.send((None, m));
         }
+    }
+
+    /// Queues a message sent as the node's own component.
+    pub fn send(&self, msg: MavMessage) {
+        let _ = self.out.send((None, msg));
+    }
+
+    /// Queues a message sent as another component of our system (e.g. MAV_COMP_ID_CAMERA), with that
+    /// component's own sequence numbers.
+    pub fn send_as(&self, comp_id: u8, msg: MavMessage) {
+        let _ = self.out.send((Some(comp_id), msg));
+    }
+
+    /// Every received frame whose message id is in `msg_ids` (all when empty). The queue is bounded:
+    /// a subscriber that does not keep up loses frames, the reader thread never waits for it.
+    pub fn subscribe(&self, msg_ids: &[u32]) -> Receiver<frame::Frame> {
+        let (tx, rx) = crossbeam_channel::bounded(SUBSCRIBER_QUEUE);
+        self.shared
+            .subscribers
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner())
+            .push((msg_ids.to_vec(), tx));
+        rx
     }
 
     pub fn stop(mut self) -> NodeReport {
@@ -202,21 +236,28 @@ fn run(
     mut rec: Option<TlogWriter>,
     shared: Arc<Shared>,
     stop: Arc<AtomicBool>,
-    out: Receiver<MavMessage>,
+    out: Receiver<(Option<u8>, MavMessage)>,
 ) -> NodeReport {
     let mut dec = Decoder::new();
     let mut buf = vec![0u8; 4096];
-    let mut seq: u8 = 0;
+    // MAVLink sequence numbers count per sending component (receivers measure loss with them).
+    let mut seqs: std::collections::HashMap<u8, u8> = Default::default();
     let mut last_hb: Option<Instant> = None;
     let mut last_pub = Instant::now();
     let (mut hb_sent, mut st_sent) = (0u64, 0u64);
     let mut error = None;
     let mut recorded = 0u64;
-    let mut pending: std::collections::VecDeque<MavMessage> = Default::default();
-    let send = |link: &mut Box<dyn link::Link>, m: &MavMessage, seq: &mut u8| -> bool {
+    let mut pending: std::collections::VecDeque<(Option<u8>, MavMessage)> = Default::default();
+    let send = |link: &mut Box<dyn link::Link>,
+                comp: Option<u8>,
+                m: &MavMessage,
+                seqs: &mut std::collections::HashMap<u8, u8>|
+     -> bool {
+        let comp = comp.unwrap_or(cfg.comp_id);
+        let seq = seqs.entry(comp).or_insert(0);
         let h = MavHeader {
             system_id: cfg.sys_id as u32,
-            component_id: cfg.comp_id,
+            component_id: comp,
             sequence: *seq,
         };
         *seq = seq.wrapping_add(1);
@@ -230,7 +271,7 @@ fn run(
     };
     while !stop.load(Ordering::SeqCst) {
         if last_hb.is_none_or(|t| t.elapsed() >= cfg.heartbeat_period)
-            && send(&mut link, &heartbeat(), &mut seq)
+            && send(&mut link, None, &heartbeat(), &mut seqs)
         {
             hb_sent += 1;
             last_hb = Some(Instant::now());
@@ -242,16 +283,23 @@ fn run(
         while let Ok(m) = out.try_recv() {
             if pending.len() >= MAX_PENDING_TEXTS {
                 pending.pop_front();
-                tracing::warn!("STATUSTEXT queue full: oldest dropped");
+                tracing::warn!("outgoing MAVLink queue full: oldest message dropped");
             }
             pending.push_back(m);
         }
-        while let Some(m) = pending.front() {
-            if !send(&mut link, m, &mut seq) {
+        while let Some((comp, m)) = pending.front() {
+            if !send(&mut link, *comp, m, &mut seqs) {
+                // A heartbeat nobody heard is stale by the next one: never keep it waiting.
+                if matches!(m, MavMessage::HEARTBEAT(_)) {
+                    pending.pop_front();
+                    continue;
+                }
                 break;
             }
+            if matches!(m, MavMessage::STATUSTEXT(_)) {
+                st_sent += 1;
+            }
             pending.pop_front();
-            st_sent += 1;
         }
         let n = match link.read(&mut buf, Duration::from_millis(20)) {
             Ok(n) => n,
@@ -287,6 +335,23 @@ fn run(
                 st.ingest(host_us, f);
             }
             st.health.decoder = dec.stats;
+            drop(st);
+            let mut subs = shared
+                .subscribers
+                .lock()
+                .unwrap_or_else(|poisoned| poisoned.into_inner());
+            // A subscriber whose receiver is gone is forgotten; a full one loses this frame.
+            subs.retain(|(ids, tx)| {
+                frames
+                    .iter()
+                    .filter(|f| ids.is_empty() || ids.contains(&f.msg_id))
+                    .all(|f| {
+                        !matches!(
+                            tx.try_send(f.clone()),
+                            Err(crossbeam_channel::TrySendError::Disconnected(_))
+                        )
+                    })
+            });
             got = !frames.is_empty();
         }
         if got || last_pub.elapsed() > Duration::from_millis(100) {
