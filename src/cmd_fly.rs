@@ -545,3 +545,41 @@ pub fn fly(a: FlyArgs) -> Result<()> {
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn example_config_parses_and_matches_the_defaults() {
+        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("linescout.example.toml");
+        let c = FlyConfig::load(&p).expect("linescout.example.toml parses");
+        let d = FlyConfig::default();
+        // The example documents the defaults: same values (paths resolved against the file's folder).
+        assert_eq!(c.cameras.left, d.cameras.left);
+        assert_eq!(c.mavlink.address, d.mavlink.address);
+        assert_eq!(c.video.rtp.port, 5600);
+        assert_eq!(c.video.mjpeg.bind, d.video.mjpeg.bind);
+        assert_eq!(c.pipeline.overlay_disk_every, d.pipeline.overlay_disk_every);
+        assert_eq!(c.flight.rig, p.parent().unwrap().join("rig.yml"));
+        assert_eq!(
+            toml::to_string(&c.video).unwrap(),
+            toml::to_string(&d.video).unwrap()
+        );
+    }
+
+    #[test]
+    fn unknown_keys_are_refused_with_the_file_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("bad.toml");
+        std::fs::write(&p, "[video.rtp]\nprot = 5600\n").unwrap();
+        let e = format!("{:#}", FlyConfig::load(&p).unwrap_err());
+        assert!(e.contains("bad.toml") && e.contains("prot"), "{e}");
+    }
+
+    #[test]
+    fn flight_name_is_a_utc_stamp() {
+        let n = default_flight_name();
+        assert!(n.starts_with("fly-20") && n.len() == "fly-20261212-134501".len(), "{n}");
+    }
+}

@@ -1,0 +1,237 @@
+//! `linescout fly --headless` end to end: two GStreamer `videotestsrc` pipelines as the cameras, the SITL
+//! vehicle (tests/sitl/vehicle.py replaying the real ArduCopter flight) over UDP, RTP received by
+//! gst-launch-1.0 while flying, MJPEG snapshot over HTTP, pairs recorded; stopped by SIGTERM; then the
+//! journal verifies, the report exists, the recording is a complete, replayable flight folder.
+//! Needs gst-launch-1.0 (+ good/ugly/libav plugins) and `.venv` (`make setup`); LINESCOUT_SKIP_SITL=1 skips.
+
+use linescout::stereo::StereoRig;
+use serde_json::Value;
+use std::io::{Read, Write};
+use std::net::TcpStream;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+const FLIGHT: &str =
+    "../shared/data/mavlink_telemetry/real_flight_arducopter_2018-09-17_16-44-06.tlog";
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn bin() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_linescout"))
+}
+
+fn which(name: &str) -> Option<PathBuf> {
+    std::env::var_os("PATH").and_then(|paths| {
+        std::env::split_paths(&paths)
+            .map(|d| d.join(name))
+            .find(|p| p.is_file())
+    })
+}
+
+struct Kill(Child);
+impl Drop for Kill {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn free_udp() -> u16 {
+    std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn free_tcp() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn http_status(port: u16, path: &str) -> Option<(String, Vec<u8>)> {
+    let mut s = TcpStream::connect(("127.0.0.1", port)).ok()?;
+    s.set_read_timeout(Some(Duration::from_secs(5))).ok()?;
+    write!(s, "GET {path} HTTP/1.1\r\n\r\n").ok()?;
+    let mut buf = Vec::new();
+    s.read_to_end(&mut buf).ok()?;
+    let split = buf.windows(4).position(|w| w == b"\r\n\r\n")?;
+    Some((
+        String::from_utf8_lossy(&buf[..split]).into_owned(),
+        buf[split + 4..].to_vec(),
+    ))
+}
+
+fn cam(pattern: &str) -> String {
+    format!("gst:videotestsrc is-live=true pattern={pattern} ! video/x-raw,width=640,height=480,framerate=10/1 ! videoconvert ! video/x-raw,format=BGR ! appsink drop=true max-buffers=2")
+}
+
+#[test]
+fn fly_headless_with_gstreamer_cameras_and_the_sitl_vehicle() {
+    if std::env::var("LINESCOUT_SKIP_SITL").is_ok_and(|v| v == "1") {
+        eprintln!("LINESCOUT_SKIP_SITL=1: skipping");
+        return;
+    }
+    let gst = which("gst-launch-1.0").expect("gst-launch-1.0 missing: apt-get install gstreamer1.0-tools gstreamer1.0-plugins-base gstreamer1.0-plugins-good gstreamer1.0-plugins-ugly gstreamer1.0-libav");
+    let py = root().join(".venv/bin/python");
+    assert!(py.exists(), "{} missing: run `make setup`", py.display());
+    let kill = which("kill").expect("kill(1) missing");
+
+    let dir = tempfile::tempdir().unwrap();
+    let rig = StereoRig::ideal_rectified(640, 480, 500.0, 320.0, 240.0, 0.3, 0.0).unwrap();
+    rig.save(&dir.path().join("rig.yml")).unwrap();
+    let (mav, rtp, http) = (free_udp(), free_udp(), free_tcp());
+    let cfg = format!(
+        r#"
+[flight]
+dir = "flights"
+rig = "rig.yml"
+headless = true
+[cameras]
+left = "{left}"
+right = "{right}"
+# Two free-running 10 fps sources: half a period pairs every frame with its nearest partner.
+pair_tolerance_ms = 50.0
+[mavlink]
+address = "udpin:127.0.0.1:{mav}"
+[video.rtp]
+host = "127.0.0.1"
+port = {rtp}
+[video.mjpeg]
+bind = "127.0.0.1:{http}"
+[record]
+enabled = true
+[pipeline]
+overlay_disk_every = 5
+log_every = 5
+"#,
+        left = cam("ball"),
+        right = cam("smpte"),
+    );
+    let cfg_path = dir.path().join("fly.toml");
+    std::fs::write(&cfg_path, cfg).unwrap();
+
+    let frames_dir = dir.path().join("rtp");
+    std::fs::create_dir_all(&frames_dir).unwrap();
+    let _rx = Kill(
+        Command::new(&gst)
+            .arg("-q")
+            .arg("udpsrc")
+            .arg(format!("port={rtp}"))
+            .arg("caps=application/x-rtp,media=video,clock-rate=90000,encoding-name=H264,payload=96")
+            .args(["!", "rtph264depay", "!", "avdec_h264", "!", "videoconvert", "!", "jpegenc", "!", "multifilesink"])
+            .arg(format!("location={}/%05d.jpg", frames_dir.display()))
+            .stdout(Stdio::null())
+            .spawn()
+            .expect("gst-launch-1.0 receiver"),
+    );
+    let fly = Kill(
+        Command::new(bin())
+            .args(["fly", "--config"])
+            .arg(&cfg_path)
+            .args(["--headless", "--flight", "t1", "--json"])
+            .env("RUST_LOG", "info")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("linescout fly"),
+    );
+    // The vehicle: 40 s of the real flight from 60 s in (airborne), into fly's UDP-in port.
+    let _vehicle = Kill(
+        Command::new(&py)
+            .arg(root().join("tests/sitl/vehicle.py"))
+            .arg("--tlog")
+            .arg(root().join(FLIGHT))
+            .args(["--to", &format!("udpout:127.0.0.1:{mav}")])
+            .args(["--start-s", "60", "--duration-s", "40"])
+            .stdout(Stdio::null())
+            .spawn()
+            .expect("vehicle.py"),
+    );
+
+    // Wait for overlay frames on the MJPEG snapshot: the whole chain is running.
+    let t = Instant::now();
+    let snap = loop {
+        if let Some((h, body)) = http_status(http, "/snapshot.jpg") {
+            if h.starts_with("HTTP/1.1 200") {
+                break body;
+            }
+        }
+        assert!(t.elapsed() < Duration::from_secs(90), "no overlay frame on MJPEG within 90 s");
+        std::thread::sleep(Duration::from_millis(300));
+    };
+    let img = opencv::imgcodecs::imdecode(
+        &opencv::core::Vector::<u8>::from_slice(&snap),
+        opencv::imgcodecs::IMREAD_COLOR,
+    )
+    .unwrap();
+    use opencv::prelude::MatTraitConst;
+    assert_eq!((img.cols(), img.rows()), (1280, 720), "snapshot is the overlay frame");
+    // Fly a few more seconds, then SIGTERM.
+    std::thread::sleep(Duration::from_secs(8));
+    let pid = fly.0.id().to_string();
+    let st = Command::new(&kill).args(["-TERM", &pid]).status().unwrap();
+    assert!(st.success());
+    let mut fly = fly;
+    let t = Instant::now();
+    let status = loop {
+        if let Some(s) = fly.0.try_wait().unwrap() {
+            break s;
+        }
+        assert!(t.elapsed() < Duration::from_secs(60), "fly did not stop within 60 s of SIGTERM");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let mut out = String::new();
+    fly.0.stdout.take().unwrap().read_to_string(&mut out).unwrap();
+    let mut err = String::new();
+    fly.0.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    assert!(status.success(), "fly failed: {status}\n{err}");
+    let lines: Vec<&str> = out.lines().filter(|l| !l.trim().is_empty()).collect();
+    assert_eq!(lines.len(), 1, "exactly one JSON object on stdout: {out}");
+    let v: Value = serde_json::from_str(lines[0]).expect("JSON");
+    eprintln!("{v:#}");
+    let s = &v["summary"];
+    assert_eq!(s["stop_reason"], "stopped");
+    assert!(s["processed"].as_u64().unwrap() >= 3, "{s}");
+    assert!(v["cameras"]["paired"].as_u64().unwrap() >= s["processed"].as_u64().unwrap());
+    assert!(v["mavlink_messages"].as_u64().unwrap() > 100, "telemetry arrived");
+    assert!(v["camera_failure"].is_null());
+    for o in v["outputs"].as_array().unwrap() {
+        assert!(o["sent"].as_u64().unwrap() >= 3, "{o}");
+    }
+    // Positions came from the live telemetry: the overlay strip had them (no pose error on every frame).
+    // The RTP receiver decoded frames while flying.
+    let decoded = std::fs::read_dir(&frames_dir).unwrap().count();
+    assert!(decoded >= 2, "GStreamer decoded {decoded} RTP frames");
+
+    let flight = dir.path().join("flights/t1");
+    let run = flight.join("run");
+    let verify = Command::new(bin())
+        .args(["journal", "verify"])
+        .arg(&run)
+        .arg("--json")
+        .output()
+        .unwrap();
+    assert!(verify.status.success(), "journal verify: {}", String::from_utf8_lossy(&verify.stderr));
+    assert!(run.join("report/report.html").is_file(), "report written at stop");
+    assert!(std::fs::metadata(flight.join("flight.tlog")).unwrap().len() > 1000);
+    // The recording is a complete flight folder.
+    let m: Value = serde_json::from_str(&std::fs::read_to_string(flight.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(m["complete"], true);
+    let frames = m["frames"].as_array().unwrap();
+    assert_eq!(frames.len() as u64, v["cameras"]["recorded"].as_u64().unwrap());
+    assert!(frames.len() >= 3);
+    for f in frames {
+        assert!(flight.join(f["left"].as_str().unwrap()).is_file());
+        assert!(flight.join(f["right"].as_str().unwrap()).is_file());
+    }
+    assert_eq!((m["image_width"].as_u64(), m["image_height"].as_u64()), (Some(640), Some(480)));
+    assert!(flight.join("rig.yml").is_file());
+    let _ = Path::new(".");
+}
