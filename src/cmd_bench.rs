@@ -13,6 +13,8 @@ pub enum BenchCmd {
     Sim(crate::cmd_sim::BenchSimArgs),
     /// End-to-end pipeline latency, throughput and drops on a recorded flight, per-stage breakdown.
     Pipeline(crate::cmd_pipe::BenchPipelineArgs),
+    /// Video outputs (RTP/H.264, MJPEG): cost of a push on the output thread vs encoding inline, sent fps.
+    Video(crate::cmd_fly::BenchVideoArgs),
 }
 
 pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
@@ -21,5 +23,6 @@ pub fn run(cmd: BenchCmd) -> anyhow::Result<()> {
         BenchCmd::Depth(a) => crate::cmd_depth::bench_depth(a),
         BenchCmd::Sim(a) => crate::cmd_sim::bench_sim(a),
         BenchCmd::Pipeline(a) => crate::cmd_pipe::bench_pipeline(a),
+        BenchCmd::Video(a) => crate::cmd_fly::bench_video(a),
     }
 }

@@ -546,6 +546,59 @@ pub fn fly(a: FlyArgs) -> Result<()> {
     Ok(())
 }
 
+#[derive(Args)]
+pub struct BenchVideoArgs {
+    /// A folder of frames (JPEG/PNG), e.g. a replay's run/overlay/ or a flight's left/; resized to 1280x720.
+    #[arg(long, default_value = "flight_logs/demo/left")]
+    pub data: PathBuf,
+    /// Frames pushed to each output.
+    #[arg(long, default_value_t = 100)]
+    pub frames: usize,
+    /// Rate at which frames are offered (the pipeline's output rate).
+    #[arg(long, default_value_t = 30.0)]
+    pub offer_hz: f64,
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn bench_video(a: BenchVideoArgs) -> Result<()> {
+    let frames = linescout::video::bench::load_frames(&a.data, 60)
+        .with_context(|| format!("reading frames from {}", a.data.display()))?;
+    let r = linescout::video::bench::bench(&a.data, &frames, a.frames.max(1), a.offer_hz)?;
+    if a.json {
+        println!("{}", serde_json::to_string(&r)?);
+        return Ok(());
+    }
+    println!(
+        "video outputs, {} frames of {}x{} from {} offered at {} Hz ({})",
+        a.frames,
+        r.width,
+        r.height,
+        r.data.display(),
+        a.offer_hz,
+        r.note
+    );
+    println!(
+        "{:<22} {:>12} {:>12} {:>16} {:>10} {:>9} {:>6} {:>8}",
+        "output", "push p50 us", "push p99 us", "inline p50 ms", "ratio", "sent/s", "sent", "dropped"
+    );
+    for o in &r.outputs {
+        println!(
+            "{:<22} {:>12.1} {:>12.1} {:>16.2} {:>10.0} {:>9.1} {:>6} {:>8}",
+            o.name,
+            o.push_us_p50,
+            o.push_us_p99,
+            o.inline_ms_p50,
+            o.inline_vs_push,
+            o.sent_fps,
+            o.sent,
+            o.dropped
+        );
+    }
+    println!("push = what the pipeline's output thread pays; inline = the peer, encoding on that thread");
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

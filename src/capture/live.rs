@@ -20,7 +20,7 @@ use opencv::core::{Mat, Vector};
 use opencv::prelude::*;
 use opencv::{imgcodecs, videoio};
 use std::collections::VecDeque;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -258,7 +258,9 @@ fn camera_thread(
             Ok(true) if !img.empty() => {
                 fails = 0;
                 counters.grabbed[k].fetch_add(1, Ordering::Relaxed);
-                if !link.send(CamMsg::Frame(Grabbed { t_us, img })) {
+                let alive = link.send(CamMsg::Frame(Grabbed { t_us, img }));
+                counters.queue_drops[k].store(link.dropped().load(Ordering::Relaxed), Ordering::Relaxed);
+                if !alive {
                     break;
                 }
             }
@@ -400,6 +402,26 @@ fn record_loop(o: RecordOptions, rx: Receiver<StereoFrame>, counters: Arc<LiveCo
         }
     }
     error
+}
+
+/// Pairs the heads of the two queues: equal within `tol_us` → a pair; otherwise the older head can have no
+/// partner any more (the other camera is already past it) and is dropped, counted in `unpaired`.
+pub fn pair_heads<T>(
+    q: &mut [VecDeque<T>; 2],
+    tol_us: u64,
+    unpaired: &mut [u64; 2],
+    t_us: impl Fn(&T) -> u64,
+) -> Option<(T, T)> {
+    while let (Some(l), Some(r)) = (q[0].front(), q[1].front()) {
+        let (tl, tr) = (t_us(l), t_us(r));
+        if tl.abs_diff(tr) <= tol_us {
+            return q[0].pop_front().zip(q[1].pop_front());
+        }
+        let k = usize::from(tl >= tr);
+        q[k].pop_front();
+        unpaired[k] += 1;
+    }
+    None
 }
 
 /// Two live cameras as one stereo source.
@@ -554,32 +576,27 @@ impl StereoSource for LiveStereo {
             if self.stop.as_ref().is_some_and(|s| s.load(Ordering::Acquire)) {
                 return self.end();
             }
-            // Pair the heads, or drop the older head when they are too far apart.
-            while let (Some(l), Some(r)) = (self.queues[0].front(), self.queues[1].front()) {
-                let (tl, tr) = (l.t_us, r.t_us);
-                if tl.abs_diff(tr) <= self.opts.pair_tolerance_us {
-                    let (Some(l), Some(r)) = (self.queues[0].pop_front(), self.queues[1].pop_front()) else {
-                        break;
-                    };
-                    let frame = StereoFrame {
-                        index: self.next_index,
-                        t_us: l.t_us,
-                        left: Arc::new(l.img),
-                        right: Arc::new(r.img),
-                    };
-                    self.next_index += 1;
-                    self.counters.paired.fetch_add(1, Ordering::Relaxed);
-                    if self.size.is_none() {
-                        self.size = Some((frame.left.cols() as u32, frame.left.rows() as u32));
-                    }
-                    if let Some(rec) = self.recorder.as_ref().and_then(|r| r.link.as_ref()) {
-                        rec.send(frame.clone());
-                    }
-                    return Next::Frame(frame);
+            let mut unpaired = [0u64; 2];
+            let pair = pair_heads(&mut self.queues, self.opts.pair_tolerance_us, &mut unpaired, |g| g.t_us);
+            for (k, n) in unpaired.iter().enumerate() {
+                self.counters.unpaired[k].fetch_add(*n, Ordering::Relaxed);
+            }
+            if let Some((l, r)) = pair {
+                let frame = StereoFrame {
+                    index: self.next_index,
+                    t_us: l.t_us,
+                    left: Arc::new(l.img),
+                    right: Arc::new(r.img),
+                };
+                self.next_index += 1;
+                self.counters.paired.fetch_add(1, Ordering::Relaxed);
+                if self.size.is_none() {
+                    self.size = Some((frame.left.cols() as u32, frame.left.rows() as u32));
                 }
-                let k = if tl < tr { 0 } else { 1 };
-                self.queues[k].pop_front();
-                self.counters.unpaired[k].fetch_add(1, Ordering::Relaxed);
+                if let Some(rec) = self.recorder.as_ref().and_then(|r| r.link.as_ref()) {
+                    rec.send(frame.clone());
+                }
+                return Next::Frame(frame);
             }
             for k in 0..2 {
                 if self.last_frame[k].elapsed() > Duration::from_millis(self.opts.stall_ms) {
@@ -636,7 +653,55 @@ impl Drop for LiveStereo {
     }
 }
 
-/// Keep `Path` in the public API surface used by callers building record options.
-pub fn flight_folder(root: &Path, flight: &str) -> PathBuf {
-    root.join(flight)
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pairing_by_stamp_drops_frames_without_partner() {
+        // Left at 10 Hz; right at 10 Hz 5 ms late, missing one frame and with one stray frame.
+        let mut q: [VecDeque<u64>; 2] = [
+            [0, 100_000, 200_000, 300_000, 400_000].into(),
+            [5_000, 160_000, 205_000, 305_000, 405_000].into(),
+        ];
+        let mut unpaired = [0; 2];
+        let mut pairs = Vec::new();
+        while let Some(p) = pair_heads(&mut q, 20_000, &mut unpaired, |t| *t) {
+            pairs.push(p);
+        }
+        assert_eq!(
+            pairs,
+            vec![(0, 5_000), (200_000, 205_000), (300_000, 305_000), (400_000, 405_000)]
+        );
+        // Left 100 ms had no partner (right skipped it); right 160 ms is a stray.
+        assert_eq!(unpaired, [1, 1]);
+        assert!(q[0].is_empty() && q[1].is_empty());
+    }
+
+    #[test]
+    fn a_head_waits_for_its_partner() {
+        let mut q: [VecDeque<u64>; 2] = [[1_000_000].into(), VecDeque::new()];
+        let mut unpaired = [0; 2];
+        assert!(pair_heads(&mut q, 20_000, &mut unpaired, |t| *t).is_none());
+        assert_eq!(q[0].len(), 1, "kept until the other camera catches up");
+        q[1].push_back(1_010_000);
+        assert_eq!(pair_heads(&mut q, 20_000, &mut unpaired, |t| *t), Some((1_000_000, 1_010_000)));
+        assert_eq!(unpaired, [0, 0]);
+    }
+
+    #[test]
+    fn camera_specs() {
+        assert_eq!("0".parse::<CameraSpec>().unwrap(), CameraSpec::V4l2Index(0));
+        assert_eq!(
+            "v4l2:/dev/video2".parse::<CameraSpec>().unwrap(),
+            CameraSpec::V4l2Path("/dev/video2".into())
+        );
+        assert!(matches!(
+            "gst:videotestsrc ! appsink".parse::<CameraSpec>().unwrap(),
+            CameraSpec::Gstreamer(_)
+        ));
+        let e = "gst:videotestsrc ! fakesink".parse::<CameraSpec>().unwrap_err();
+        assert!(e.to_string().contains("appsink"), "{e}");
+        assert!("camera".parse::<CameraSpec>().is_err());
+    }
 }

@@ -11,6 +11,7 @@
 //! [`crate::pipeline::Link`]): the pipeline's output thread never waits for an encoder or a network peer;
 //! a frame the encoder had no time for is replaced by the newer one and counted. See `docs/video.md`.
 
+pub mod bench;
 pub mod camera;
 pub mod mjpeg;
 pub mod rtp;

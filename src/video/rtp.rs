@@ -48,7 +48,7 @@ impl Default for RtpConfig {
 }
 
 /// The encoder elements tried, in order, with their options.
-fn encoder_candidates(c: &RtpConfig) -> Vec<(&'static str, String)> {
+pub(crate) fn encoder_candidates(c: &RtpConfig) -> Vec<(&'static str, String)> {
     let bps = c.bitrate_kbps as u64 * 1000;
     vec![
         (
