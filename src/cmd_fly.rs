@@ -272,7 +272,9 @@ fn stop_flag() -> Arc<AtomicBool> {
         }
         tracing::warn!("stop requested: finishing the frames in flight, flushing the journal");
     }) {
-        tracing::warn!("cannot install the Ctrl-C/SIGTERM handler ({e}); a signal will kill without flushing");
+        tracing::warn!(
+            "cannot install the Ctrl-C/SIGTERM handler ({e}); a signal will kill without flushing"
+        );
     }
     stop
 }
@@ -541,7 +543,10 @@ pub fn fly(a: FlyArgs) -> Result<()> {
         println!("  stop: {}", s.stop_reason);
     }
     if let Some(f) = &out.camera_failure {
-        bail!("{f}: the flight stopped early; its journal and report are in {}", out.run_dir.display());
+        bail!(
+            "{f}: the flight stopped early; its journal and report are in {}",
+            out.run_dir.display()
+        );
     }
     Ok(())
 }
@@ -580,7 +585,14 @@ pub fn bench_video(a: BenchVideoArgs) -> Result<()> {
     );
     println!(
         "{:<22} {:>12} {:>12} {:>16} {:>10} {:>9} {:>6} {:>8}",
-        "output", "push p50 us", "push p99 us", "inline p50 ms", "ratio", "sent/s", "sent", "dropped"
+        "output",
+        "push p50 us",
+        "push p99 us",
+        "inline p50 ms",
+        "ratio",
+        "sent/s",
+        "sent",
+        "dropped"
     );
     for o in &r.outputs {
         println!(
@@ -595,7 +607,9 @@ pub fn bench_video(a: BenchVideoArgs) -> Result<()> {
             o.dropped
         );
     }
-    println!("push = what the pipeline's output thread pays; inline = the peer, encoding on that thread");
+    println!(
+        "push = what the pipeline's output thread pays; inline = the peer, encoding on that thread"
+    );
     Ok(())
 }
 
@@ -633,6 +647,9 @@ mod tests {
     #[test]
     fn flight_name_is_a_utc_stamp() {
         let n = default_flight_name();
-        assert!(n.starts_with("fly-20") && n.len() == "fly-20261212-134501".len(), "{n}");
+        assert!(
+            n.starts_with("fly-20") && n.len() == "fly-20261212-134501".len(),
+            "{n}"
+        );
     }
 }

@@ -16,16 +16,17 @@ fn free_udp() -> u16 {
 
 #[test]
 fn a_camera_that_stops_ends_the_flight_cleanly_with_a_clear_error() {
-    let has_gst = std::env::var_os("PATH").is_some_and(|p| {
-        std::env::split_paths(&p).any(|d| d.join("gst-launch-1.0").is_file())
-    });
+    let has_gst = std::env::var_os("PATH")
+        .is_some_and(|p| std::env::split_paths(&p).any(|d| d.join("gst-launch-1.0").is_file()));
     assert!(has_gst, "gst-launch-1.0 missing: apt-get install gstreamer1.0-tools gstreamer1.0-plugins-base gstreamer1.0-plugins-good");
     let dir = tempfile::tempdir().unwrap();
     StereoRig::ideal_rectified(320, 240, 250.0, 160.0, 120.0, 0.3, 0.0)
         .unwrap()
         .save(&dir.path().join("rig.yml"))
         .unwrap();
-    let cam = |extra: &str| format!("gst:videotestsrc is-live=true {extra} ! video/x-raw,width=320,height=240,framerate=20/1 ! videoconvert ! video/x-raw,format=BGR ! appsink max-buffers=2 drop=true");
+    let cam = |extra: &str| {
+        format!("gst:videotestsrc is-live=true {extra} ! video/x-raw,width=320,height=240,framerate=20/1 ! videoconvert ! video/x-raw,format=BGR ! appsink max-buffers=2 drop=true")
+    };
     let cfg = format!(
         r#"
 [flight]
@@ -56,7 +57,11 @@ enabled = false
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "a stopped camera is an error exit");
-    let last = err.lines().rev().find(|l| l.starts_with("error:")).unwrap_or("");
+    let last = err
+        .lines()
+        .rev()
+        .find(|l| l.starts_with("error:"))
+        .unwrap_or("");
     assert!(
         last.contains("camera left") && last.contains("journal and report"),
         "the error names the camera and where the flight's results are: {last}\n{err}"
@@ -67,7 +72,11 @@ enabled = false
         .arg(&run)
         .output()
         .unwrap();
-    assert!(v.status.success(), "journal verifies: {}", String::from_utf8_lossy(&v.stderr));
+    assert!(
+        v.status.success(),
+        "journal verifies: {}",
+        String::from_utf8_lossy(&v.stderr)
+    );
     assert!(run.join("report/report.html").is_file(), "report written");
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains("processed"), "summary printed: {stdout}");

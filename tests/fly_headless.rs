@@ -124,8 +124,21 @@ log_every = 5
             .arg("-q")
             .arg("udpsrc")
             .arg(format!("port={rtp}"))
-            .arg("caps=application/x-rtp,media=video,clock-rate=90000,encoding-name=H264,payload=96")
-            .args(["!", "rtph264depay", "!", "avdec_h264", "!", "videoconvert", "!", "jpegenc", "!", "multifilesink"])
+            .arg(
+                "caps=application/x-rtp,media=video,clock-rate=90000,encoding-name=H264,payload=96",
+            )
+            .args([
+                "!",
+                "rtph264depay",
+                "!",
+                "avdec_h264",
+                "!",
+                "videoconvert",
+                "!",
+                "jpegenc",
+                "!",
+                "multifilesink",
+            ])
             .arg(format!("location={}/%05d.jpg", frames_dir.display()))
             .stdout(Stdio::null())
             .spawn()
@@ -163,7 +176,10 @@ log_every = 5
                 break body;
             }
         }
-        assert!(t.elapsed() < Duration::from_secs(90), "no overlay frame on MJPEG within 90 s");
+        assert!(
+            t.elapsed() < Duration::from_secs(90),
+            "no overlay frame on MJPEG within 90 s"
+        );
         std::thread::sleep(Duration::from_millis(300));
     };
     let img = opencv::imgcodecs::imdecode(
@@ -172,7 +188,11 @@ log_every = 5
     )
     .unwrap();
     use opencv::prelude::MatTraitConst;
-    assert_eq!((img.cols(), img.rows()), (1280, 720), "snapshot is the overlay frame");
+    assert_eq!(
+        (img.cols(), img.rows()),
+        (1280, 720),
+        "snapshot is the overlay frame"
+    );
     // Fly a few more seconds, then SIGTERM.
     std::thread::sleep(Duration::from_secs(8));
     let pid = fly.0.id().to_string();
@@ -184,13 +204,26 @@ log_every = 5
         if let Some(s) = fly.0.try_wait().unwrap() {
             break s;
         }
-        assert!(t.elapsed() < Duration::from_secs(60), "fly did not stop within 60 s of SIGTERM");
+        assert!(
+            t.elapsed() < Duration::from_secs(60),
+            "fly did not stop within 60 s of SIGTERM"
+        );
         std::thread::sleep(Duration::from_millis(100));
     };
     let mut out = String::new();
-    fly.0.stdout.take().unwrap().read_to_string(&mut out).unwrap();
+    fly.0
+        .stdout
+        .take()
+        .unwrap()
+        .read_to_string(&mut out)
+        .unwrap();
     let mut err = String::new();
-    fly.0.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    fly.0
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut err)
+        .unwrap();
     assert!(status.success(), "fly failed: {status}\n{err}");
     let lines: Vec<&str> = out.lines().filter(|l| !l.trim().is_empty()).collect();
     assert_eq!(lines.len(), 1, "exactly one JSON object on stdout: {out}");
@@ -200,7 +233,10 @@ log_every = 5
     assert_eq!(s["stop_reason"], "stopped");
     assert!(s["processed"].as_u64().unwrap() >= 3, "{s}");
     assert!(v["cameras"]["paired"].as_u64().unwrap() >= s["processed"].as_u64().unwrap());
-    assert!(v["mavlink_messages"].as_u64().unwrap() > 100, "telemetry arrived");
+    assert!(
+        v["mavlink_messages"].as_u64().unwrap() > 100,
+        "telemetry arrived"
+    );
     assert!(v["camera_failure"].is_null());
     for o in v["outputs"].as_array().unwrap() {
         assert!(o["sent"].as_u64().unwrap() >= 3, "{o}");
@@ -218,20 +254,35 @@ log_every = 5
         .arg("--json")
         .output()
         .unwrap();
-    assert!(verify.status.success(), "journal verify: {}", String::from_utf8_lossy(&verify.stderr));
-    assert!(run.join("report/report.html").is_file(), "report written at stop");
+    assert!(
+        verify.status.success(),
+        "journal verify: {}",
+        String::from_utf8_lossy(&verify.stderr)
+    );
+    assert!(
+        run.join("report/report.html").is_file(),
+        "report written at stop"
+    );
     assert!(std::fs::metadata(flight.join("flight.tlog")).unwrap().len() > 1000);
     // The recording is a complete flight folder.
-    let m: Value = serde_json::from_str(&std::fs::read_to_string(flight.join("manifest.json")).unwrap()).unwrap();
+    let m: Value =
+        serde_json::from_str(&std::fs::read_to_string(flight.join("manifest.json")).unwrap())
+            .unwrap();
     assert_eq!(m["complete"], true);
     let frames = m["frames"].as_array().unwrap();
-    assert_eq!(frames.len() as u64, v["cameras"]["recorded"].as_u64().unwrap());
+    assert_eq!(
+        frames.len() as u64,
+        v["cameras"]["recorded"].as_u64().unwrap()
+    );
     assert!(frames.len() >= 3);
     for f in frames {
         assert!(flight.join(f["left"].as_str().unwrap()).is_file());
         assert!(flight.join(f["right"].as_str().unwrap()).is_file());
     }
-    assert_eq!((m["image_width"].as_u64(), m["image_height"].as_u64()), (Some(640), Some(480)));
+    assert_eq!(
+        (m["image_width"].as_u64(), m["image_height"].as_u64()),
+        (Some(640), Some(480))
+    );
     assert!(flight.join("rig.yml").is_file());
     let _ = Path::new(".");
 }

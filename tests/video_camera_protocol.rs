@@ -85,12 +85,22 @@ fn gcs_finds_the_stream_and_gets_statustext() {
     for a in &acks[..3] {
         assert_eq!(a["result"], 0, "MAV_RESULT_ACCEPTED: {a}");
         assert_eq!(a["from_comp"], 100);
-        assert_eq!((a["target_system"].clone(), a["target_component"].clone()), (Value::from(255), Value::from(190)));
+        assert_eq!(
+            (a["target_system"].clone(), a["target_component"].clone()),
+            (Value::from(255), Value::from(190))
+        );
     }
-    assert_eq!(acks[3]["result"], 3, "CAMERA_SETTINGS: MAV_RESULT_UNSUPPORTED");
+    assert_eq!(
+        acks[3]["result"], 3,
+        "CAMERA_SETTINGS: MAV_RESULT_UNSUPPORTED"
+    );
 
     let vsi = v["video_stream_information"].as_array().expect("vsi");
-    assert_eq!(vsi.len(), 2, "REQUEST_MESSAGE and the legacy command both answered");
+    assert_eq!(
+        vsi.len(),
+        2,
+        "REQUEST_MESSAGE and the legacy command both answered"
+    );
     for s in vsi {
         assert_eq!(s["uri"], "udp://0.0.0.0:5600");
         assert_eq!(s["type"], 1, "VIDEO_STREAM_TYPE_RTPUDP");
@@ -106,7 +116,11 @@ fn gcs_finds_the_stream_and_gets_statustext() {
     let texts = v["statustext"].as_array().expect("statustext");
     let t = texts
         .iter()
-        .find(|t| t["text"].as_str().is_some_and(|s| s.contains("END-OF-TEST")))
+        .find(|t| {
+            t["text"]
+                .as_str()
+                .is_some_and(|s| s.contains("END-OF-TEST"))
+        })
         .expect("the alarm arrived");
     assert_eq!(t["text"], format!("LS {long}"));
     assert_eq!(t["severity"], 2, "MAV_SEVERITY_CRITICAL");

@@ -16,12 +16,11 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 fn gst_launch() -> PathBuf {
-    let p = std::env::var_os("PATH")
-        .and_then(|paths| {
-            std::env::split_paths(&paths)
-                .map(|d| d.join("gst-launch-1.0"))
-                .find(|p| p.is_file())
-        });
+    let p = std::env::var_os("PATH").and_then(|paths| {
+        std::env::split_paths(&paths)
+            .map(|d| d.join("gst-launch-1.0"))
+            .find(|p| p.is_file())
+    });
     p.expect("gst-launch-1.0 missing: apt-get install gstreamer1.0-tools gstreamer1.0-plugins-base gstreamer1.0-plugins-good gstreamer1.0-plugins-ugly gstreamer1.0-libav (the Makefile's setup does)")
 }
 
@@ -47,8 +46,25 @@ fn frame(i: i32) -> Mat {
         )
         .unwrap();
     }
-    imgproc::circle(&mut m, Point::new(300, 300), 120, Scalar::new(255.0, 255.0, 255.0, 0.0), imgproc::FILLED, imgproc::LINE_8, 0).unwrap();
-    imgproc::rectangle(&mut m, Rect::new(700 + (i % 40) * 5, 400, 120, 120), Scalar::new(0.0, 255.0, 0.0, 0.0), imgproc::FILLED, imgproc::LINE_8, 0).unwrap();
+    imgproc::circle(
+        &mut m,
+        Point::new(300, 300),
+        120,
+        Scalar::new(255.0, 255.0, 255.0, 0.0),
+        imgproc::FILLED,
+        imgproc::LINE_8,
+        0,
+    )
+    .unwrap();
+    imgproc::rectangle(
+        &mut m,
+        Rect::new(700 + (i % 40) * 5, 400, 120, 120),
+        Scalar::new(0.0, 255.0, 0.0, 0.0),
+        imgproc::FILLED,
+        imgproc::LINE_8,
+        0,
+    )
+    .unwrap();
     m
 }
 
@@ -70,8 +86,21 @@ fn rtp_h264_is_received_and_decoded_by_gstreamer() {
             .arg("-q")
             .arg("udpsrc")
             .arg(format!("port={port}"))
-            .arg("caps=application/x-rtp,media=video,clock-rate=90000,encoding-name=H264,payload=96")
-            .args(["!", "rtph264depay", "!", "avdec_h264", "!", "videoconvert", "!", "pngenc", "!", "multifilesink"])
+            .arg(
+                "caps=application/x-rtp,media=video,clock-rate=90000,encoding-name=H264,payload=96",
+            )
+            .args([
+                "!",
+                "rtph264depay",
+                "!",
+                "avdec_h264",
+                "!",
+                "videoconvert",
+                "!",
+                "pngenc",
+                "!",
+                "multifilesink",
+            ])
             .arg(format!("location={}", pattern.display()))
             .stdout(Stdio::null())
             .spawn()
@@ -99,7 +128,15 @@ fn rtp_h264_is_received_and_decoded_by_gstreamer() {
     rtp.close();
     // Let the receiver decode what is in flight.
     let t = Instant::now();
-    let count = |d: &Path| std::fs::read_dir(d).unwrap().filter(|e| e.as_ref().is_ok_and(|e| e.path().extension().is_some_and(|x| x == "png"))).count();
+    let count = |d: &Path| {
+        std::fs::read_dir(d)
+            .unwrap()
+            .filter(|e| {
+                e.as_ref()
+                    .is_ok_and(|e| e.path().extension().is_some_and(|x| x == "png"))
+            })
+            .count()
+    };
     let mut prev = usize::MAX;
     while t.elapsed() < Duration::from_secs(5) {
         std::thread::sleep(Duration::from_millis(500));
@@ -111,18 +148,36 @@ fn rtp_h264_is_received_and_decoded_by_gstreamer() {
     }
     drop(rx);
     let decoded = count(dir.path());
-    eprintln!("offered {} sent {} dropped {} decoded {decoded}", st.offered, st.sent, st.dropped);
+    eprintln!(
+        "offered {} sent {} dropped {} decoded {decoded}",
+        st.offered, st.sent, st.dropped
+    );
     assert_eq!(st.offered, n as u64);
     assert!(st.sent >= 30, "encoder sent only {} of {n}", st.sent);
-    assert!(decoded as u64 >= st.sent * 8 / 10, "GStreamer decoded {decoded} of {} frames sent", st.sent);
+    assert!(
+        decoded as u64 >= st.sent * 8 / 10,
+        "GStreamer decoded {decoded} of {} frames sent",
+        st.sent
+    );
     // The decoded picture is the picture sent (H.264 at 2 Mbit/s: PSNR well above 25 dB).
-    let mut files: Vec<_> = std::fs::read_dir(dir.path()).unwrap().filter_map(|e| e.ok()).map(|e| e.path()).collect();
+    let mut files: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .map(|e| e.path())
+        .collect();
     files.sort();
-    let lastf = imgcodecs::imread(files.last().unwrap().to_str().unwrap(), imgcodecs::IMREAD_COLOR).unwrap();
+    let lastf = imgcodecs::imread(
+        files.last().unwrap().to_str().unwrap(),
+        imgcodecs::IMREAD_COLOR,
+    )
+    .unwrap();
     assert_eq!((lastf.cols(), lastf.rows()), (1280, 720));
     let p = psnr(&lastf, &last);
     eprintln!("PSNR last decoded vs last sent: {p:.1} dB");
-    assert!(p > 25.0, "decoded frame differs from the sent one: PSNR {p:.1} dB");
+    assert!(
+        p > 25.0,
+        "decoded frame differs from the sent one: PSNR {p:.1} dB"
+    );
 }
 
 #[test]
@@ -133,7 +188,10 @@ fn rtp_missing_encoder_is_a_clear_error() {
         encoder: "avenc_h264_omx".into(),
         ..RtpConfig::default()
     }) {
-        Ok(s) => eprintln!("avenc_h264_omx present here ({}), nothing to check", s.encoder),
+        Ok(s) => eprintln!(
+            "avenc_h264_omx present here ({}), nothing to check",
+            s.encoder
+        ),
         Err(e) => {
             let m = e.to_string();
             assert!(m.contains("avenc_h264_omx") && m.contains("install"), "{m}");
@@ -154,8 +212,14 @@ fn http_get(addr: std::net::SocketAddr, path: &str) -> (String, Vec<u8>) {
     write!(s, "GET {path} HTTP/1.1\r\nHost: x\r\n\r\n").unwrap();
     let mut buf = Vec::new();
     s.read_to_end(&mut buf).unwrap();
-    let split = buf.windows(4).position(|w| w == b"\r\n\r\n").expect("header end");
-    (String::from_utf8_lossy(&buf[..split]).into_owned(), buf[split + 4..].to_vec())
+    let split = buf
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .expect("header end");
+    (
+        String::from_utf8_lossy(&buf[..split]).into_owned(),
+        buf[split + 4..].to_vec(),
+    )
 }
 
 /// Reads `n` JPEG parts from an open multipart stream.
@@ -170,7 +234,8 @@ fn read_parts(r: &mut BufReader<TcpStream>, n: usize) -> Vec<Mat> {
             r.read_line(&mut blank).unwrap();
             let mut jpg = vec![0u8; len];
             r.read_exact(&mut jpg).unwrap();
-            let m = imgcodecs::imdecode(&Vector::<u8>::from_slice(&jpg), imgcodecs::IMREAD_COLOR).unwrap();
+            let m = imgcodecs::imdecode(&Vector::<u8>::from_slice(&jpg), imgcodecs::IMREAD_COLOR)
+                .unwrap();
             assert!(!m.empty(), "part is not a JPEG");
             out.push(m);
         }
@@ -191,7 +256,10 @@ fn mjpeg_over_http_index_snapshot_stream_and_a_stalled_client() {
     assert!(h.starts_with("HTTP/1.1 503"), "no frame yet: {h}");
     assert!(String::from_utf8_lossy(&body).contains("no frame yet"));
     let (h, body) = http_get(addr, "/");
-    assert!(h.starts_with("HTTP/1.1 200") && h.contains("text/html"), "{h}");
+    assert!(
+        h.starts_with("HTTP/1.1 200") && h.contains("text/html"),
+        "{h}"
+    );
     assert!(String::from_utf8_lossy(&body).contains("/stream.mjpg"));
     let (h, _) = http_get(addr, "/nothing");
     assert!(h.starts_with("HTTP/1.1 404"), "{h}");
@@ -202,14 +270,18 @@ fn mjpeg_over_http_index_snapshot_stream_and_a_stalled_client() {
     // A client that reads.
     let mut live = TcpStream::connect(addr).unwrap();
     write!(live, "GET /stream.mjpg HTTP/1.1\r\n\r\n").unwrap();
-    live.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+    live.set_read_timeout(Some(Duration::from_secs(10)))
+        .unwrap();
     let mut live = BufReader::new(live);
     let mut status = String::new();
     live.read_line(&mut status).unwrap();
     assert!(status.starts_with("HTTP/1.1 200"), "{status}");
     let t = Instant::now();
     while srv.stream_clients() < 2 {
-        assert!(t.elapsed() < Duration::from_secs(5), "both clients registered");
+        assert!(
+            t.elapsed() < Duration::from_secs(5),
+            "both clients registered"
+        );
         std::thread::sleep(Duration::from_millis(10));
     }
 
@@ -229,17 +301,30 @@ fn mjpeg_over_http_index_snapshot_stream_and_a_stalled_client() {
     let st = srv.stats();
     eprintln!("{st:?}");
     assert_eq!(st.offered, 300);
-    assert!(st.sent > 150, "encoder kept up with at least half the frames: {st:?}");
-    assert!(st.client_drops > 0, "the stalled client missed frames instead of blocking: {st:?}");
+    assert!(
+        st.sent > 150,
+        "encoder kept up with at least half the frames: {st:?}"
+    );
+    assert!(
+        st.client_drops > 0,
+        "the stalled client missed frames instead of blocking: {st:?}"
+    );
     assert_eq!(st.clients_total, 2);
 
     // The snapshot is the latest frame.
     std::thread::sleep(Duration::from_millis(300));
     let (h, body) = http_get(addr, "/snapshot.jpg");
-    assert!(h.starts_with("HTTP/1.1 200") && h.contains("image/jpeg"), "{h}");
-    let snap = imgcodecs::imdecode(&Vector::<u8>::from_slice(&body), imgcodecs::IMREAD_COLOR).unwrap();
+    assert!(
+        h.starts_with("HTTP/1.1 200") && h.contains("image/jpeg"),
+        "{h}"
+    );
+    let snap =
+        imgcodecs::imdecode(&Vector::<u8>::from_slice(&body), imgcodecs::IMREAD_COLOR).unwrap();
     let p = core::psnr(&snap, &sent, 255.0).unwrap();
-    assert!(p > 30.0, "snapshot is the last frame pushed (PSNR {p:.1} dB)");
+    assert!(
+        p > 30.0,
+        "snapshot is the last frame pushed (PSNR {p:.1} dB)"
+    );
     drop(stalled);
     srv.close();
 }

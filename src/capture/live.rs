@@ -259,7 +259,8 @@ fn camera_thread(
                 fails = 0;
                 counters.grabbed[k].fetch_add(1, Ordering::Relaxed);
                 let alive = link.send(CamMsg::Frame(Grabbed { t_us, img }));
-                counters.queue_drops[k].store(link.dropped().load(Ordering::Relaxed), Ordering::Relaxed);
+                counters.queue_drops[k]
+                    .store(link.dropped().load(Ordering::Relaxed), Ordering::Relaxed);
                 if !alive {
                     break;
                 }
@@ -358,27 +359,44 @@ impl Recorder {
     }
 }
 
-fn record_loop(o: RecordOptions, rx: Receiver<StereoFrame>, counters: Arc<LiveCounters>) -> Option<String> {
+fn record_loop(
+    o: RecordOptions,
+    rx: Receiver<StereoFrame>,
+    counters: Arc<LiveCounters>,
+) -> Option<String> {
     let ext = match o.format {
         ImageFormat::Jpg => "jpg",
         ImageFormat::Png => "png",
     };
     let params = match o.format {
-        ImageFormat::Jpg => Vector::<i32>::from_slice(&[imgcodecs::IMWRITE_JPEG_QUALITY, o.jpeg_quality]),
+        ImageFormat::Jpg => {
+            Vector::<i32>::from_slice(&[imgcodecs::IMWRITE_JPEG_QUALITY, o.jpeg_quality])
+        }
         ImageFormat::Png => Vector::<i32>::from_slice(&[imgcodecs::IMWRITE_PNG_COMPRESSION, 1]),
     };
     let mut frames = Vec::new();
     let mut size = (0, 0);
     let mut error = None;
     for f in rx {
-        let (l, r) = (format!("left/{:06}.{ext}", f.index), format!("right/{:06}.{ext}", f.index));
-        let ok = imgcodecs::imwrite(&o.dir.join(&l), &*f.left, &params)
-            .and_then(|a| Ok(a && imgcodecs::imwrite(&o.dir.join(&r), &*f.right, &params)?));
+        let (l, r) = (
+            format!("left/{:06}.{ext}", f.index),
+            format!("right/{:06}.{ext}", f.index),
+        );
+        let ok = imgcodecs::imwrite(o.dir.join(&l), &*f.left, &params)
+            .and_then(|a| Ok(a && imgcodecs::imwrite(o.dir.join(&r), &*f.right, &params)?));
         match ok {
             Ok(true) => {}
             Ok(false) | Err(_) => {
-                error = Some(format!("cannot write pair {} to {}", f.index, o.dir.display()));
-                tracing::error!("recording stopped: cannot write pair {} to {} (disk full?)", f.index, o.dir.display());
+                error = Some(format!(
+                    "cannot write pair {} to {}",
+                    f.index,
+                    o.dir.display()
+                ));
+                tracing::error!(
+                    "recording stopped: cannot write pair {} to {} (disk full?)",
+                    f.index,
+                    o.dir.display()
+                );
                 break;
             }
         }
@@ -449,7 +467,10 @@ impl LiveStereo {
         let mut threads = Vec::new();
         let mut rxs = Vec::new();
         let mut readies = Vec::new();
-        for (k, spec) in [opts.left.clone(), opts.right.clone()].into_iter().enumerate() {
+        for (k, spec) in [opts.left.clone(), opts.right.clone()]
+            .into_iter()
+            .enumerate()
+        {
             let (link, rx) = Link::<CamMsg>::new(4, DropPolicy::DropOldest);
             let (rtx, rrx) = crossbeam_channel::bounded(1);
             let (o, stop, c) = (opts.clone(), cam_stop.clone(), counters.clone());
@@ -573,11 +594,20 @@ impl StereoSource for LiveStereo {
             return Next::End;
         }
         loop {
-            if self.stop.as_ref().is_some_and(|s| s.load(Ordering::Acquire)) {
+            if self
+                .stop
+                .as_ref()
+                .is_some_and(|s| s.load(Ordering::Acquire))
+            {
                 return self.end();
             }
             let mut unpaired = [0u64; 2];
-            let pair = pair_heads(&mut self.queues, self.opts.pair_tolerance_us, &mut unpaired, |g| g.t_us);
+            let pair = pair_heads(
+                &mut self.queues,
+                self.opts.pair_tolerance_us,
+                &mut unpaired,
+                |g| g.t_us,
+            );
             for (k, n) in unpaired.iter().enumerate() {
                 self.counters.unpaired[k].fetch_add(*n, Ordering::Relaxed);
             }
@@ -598,12 +628,16 @@ impl StereoSource for LiveStereo {
                 }
                 return Next::Frame(frame);
             }
-            for k in 0..2 {
+            for (k, side) in SIDES.iter().enumerate() {
                 if self.last_frame[k].elapsed() > Duration::from_millis(self.opts.stall_ms) {
-                    let spec = if k == 0 { &self.opts.left } else { &self.opts.right };
+                    let spec = if k == 0 {
+                        &self.opts.left
+                    } else {
+                        &self.opts.right
+                    };
                     let msg = format!(
-                        "camera {} ({spec}) delivered no frame for {} ms",
-                        SIDES[k], self.opts.stall_ms
+                        "camera {side} ({spec}) delivered no frame for {} ms",
+                        self.opts.stall_ms
                     );
                     return self.fail(msg);
                 }
@@ -616,7 +650,11 @@ impl StereoSource for LiveStereo {
             match got {
                 Ok((k, m)) => {
                     if let Some(why) = self.take(k, m) {
-                        let spec = if k == 0 { &self.opts.left } else { &self.opts.right };
+                        let spec = if k == 0 {
+                            &self.opts.left
+                        } else {
+                            &self.opts.right
+                        };
                         let msg = format!("camera {} ({spec}): {why}", SIDES[k]);
                         return self.fail(msg);
                     }
@@ -671,7 +709,12 @@ mod tests {
         }
         assert_eq!(
             pairs,
-            vec![(0, 5_000), (200_000, 205_000), (300_000, 305_000), (400_000, 405_000)]
+            vec![
+                (0, 5_000),
+                (200_000, 205_000),
+                (300_000, 305_000),
+                (400_000, 405_000)
+            ]
         );
         // Left 100 ms had no partner (right skipped it); right 160 ms is a stray.
         assert_eq!(unpaired, [1, 1]);
@@ -685,7 +728,10 @@ mod tests {
         assert!(pair_heads(&mut q, 20_000, &mut unpaired, |t| *t).is_none());
         assert_eq!(q[0].len(), 1, "kept until the other camera catches up");
         q[1].push_back(1_010_000);
-        assert_eq!(pair_heads(&mut q, 20_000, &mut unpaired, |t| *t), Some((1_000_000, 1_010_000)));
+        assert_eq!(
+            pair_heads(&mut q, 20_000, &mut unpaired, |t| *t),
+            Some((1_000_000, 1_010_000))
+        );
         assert_eq!(unpaired, [0, 0]);
     }
 
@@ -700,7 +746,9 @@ mod tests {
             "gst:videotestsrc ! appsink".parse::<CameraSpec>().unwrap(),
             CameraSpec::Gstreamer(_)
         ));
-        let e = "gst:videotestsrc ! fakesink".parse::<CameraSpec>().unwrap_err();
+        let e = "gst:videotestsrc ! fakesink"
+            .parse::<CameraSpec>()
+            .unwrap_err();
         assert!(e.to_string().contains("appsink"), "{e}");
         assert!("camera".parse::<CameraSpec>().is_err());
     }

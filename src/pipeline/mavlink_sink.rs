@@ -94,8 +94,8 @@ impl<O: MavlinkOut> StatusTextSink<O> {
     fn refill(&mut self, t_us: u64) {
         if let Some(last) = self.last_t_us {
             let dt = t_us.saturating_sub(last) as f64;
-            self.tokens = (self.tokens + dt / self.cfg.refill_us.max(1) as f64)
-                .min(self.cfg.burst as f64);
+            self.tokens =
+                (self.tokens + dt / self.cfg.refill_us.max(1) as f64).min(self.cfg.burst as f64);
         }
         self.last_t_us = Some(self.last_t_us.map_or(t_us, |l| l.max(t_us)));
     }
@@ -213,23 +213,30 @@ mod tests {
         let t = texts(&rx);
         assert_eq!(t.len(), 2, "{t:?}");
         assert_eq!(t[0].0, MavSeverity::MAV_SEVERITY_WARNING);
-        assert!(t[0].2 != 0 && t[0].2 == t[1].2, "chunks share a non-zero id");
+        assert!(
+            t[0].2 != 0 && t[0].2 == t[1].2,
+            "chunks share a non-zero id"
+        );
         assert_eq!((t[0].3, t[1].3), (0, 1));
         assert_eq!(format!("{}{}", t[0].1, t[1].1), format!("LS {long}"));
         // A burst of distinct warnings at the same instant: 4 more tokens, then held back.
         for i in 0..10 {
-            s.on_alarm(&alarm(1, Severity::Warning, &format!("w{i}"))).unwrap();
+            s.on_alarm(&alarm(1, Severity::Warning, &format!("w{i}")))
+                .unwrap();
         }
         assert_eq!(texts(&rx).len(), 4);
         assert_eq!(s.suppressed, 6);
         // Critical bypasses the bucket, but not the repeat rule.
-        s.on_alarm(&alarm(2, Severity::Critical, "battery critical")).unwrap();
-        s.on_alarm(&alarm(3, Severity::Critical, "battery critical")).unwrap();
+        s.on_alarm(&alarm(2, Severity::Critical, "battery critical"))
+            .unwrap();
+        s.on_alarm(&alarm(3, Severity::Critical, "battery critical"))
+            .unwrap();
         let t = texts(&rx);
         assert_eq!(t.len(), 1);
         assert_eq!(t[0].0, MavSeverity::MAV_SEVERITY_CRITICAL);
         // Tokens come back with flight time: 2 s later one more warning passes.
-        s.on_alarm(&alarm(2_000_002, Severity::Warning, "later")).unwrap();
+        s.on_alarm(&alarm(2_000_002, Severity::Warning, "later"))
+            .unwrap();
         assert_eq!(texts(&rx).len(), 1);
         s.finish("stopped", 3_000_000).unwrap();
         let t = texts(&rx);

@@ -175,8 +175,16 @@ pub fn answer(info: &StreamInfo, f: &Frame, boot: Instant) -> Vec<MavMessage> {
     let addressed = tc == COMP_ID_CAMERA;
     let reply = |msg: Option<MavMessage>| -> Vec<MavMessage> {
         match msg {
-            Some(m) => vec![ack(cmd, MavResult::MAV_RESULT_ACCEPTED, f.sys_id, f.comp_id), m],
-            None if addressed => vec![ack(cmd, MavResult::MAV_RESULT_UNSUPPORTED, f.sys_id, f.comp_id)],
+            Some(m) => vec![
+                ack(cmd, MavResult::MAV_RESULT_ACCEPTED, f.sys_id, f.comp_id),
+                m,
+            ],
+            None if addressed => vec![ack(
+                cmd,
+                MavResult::MAV_RESULT_UNSUPPORTED,
+                f.sys_id,
+                f.comp_id,
+            )],
             None => Vec::new(),
         }
     };
@@ -235,7 +243,12 @@ impl CameraComponent {
                             let replies = answer(&info, &f, boot);
                             if !replies.is_empty() {
                                 answered.fetch_add(1, Ordering::Relaxed);
-                                tracing::debug!(from_sys = f.sys_id, from_comp = f.comp_id, n = replies.len(), "camera request answered");
+                                tracing::debug!(
+                                    from_sys = f.sys_id,
+                                    from_comp = f.comp_id,
+                                    n = replies.len(),
+                                    "camera request answered"
+                                );
                             }
                             for m in replies {
                                 node.send_as(COMP_ID_CAMERA, m);
@@ -343,10 +356,19 @@ mod tests {
         assert!(matches!(r[1], MavMessage::CAMERA_INFORMATION(_)), "{r:?}");
         let r = answer(
             &info(),
-            &cmd(MavCmd::MAV_CMD_REQUEST_VIDEO_STREAM_INFORMATION, 0.0, 0.0, 0, 0),
+            &cmd(
+                MavCmd::MAV_CMD_REQUEST_VIDEO_STREAM_INFORMATION,
+                0.0,
+                0.0,
+                0,
+                0,
+            ),
             Instant::now(),
         );
-        assert!(matches!(r[1], MavMessage::VIDEO_STREAM_INFORMATION(_)), "{r:?}");
+        assert!(
+            matches!(r[1], MavMessage::VIDEO_STREAM_INFORMATION(_)),
+            "{r:?}"
+        );
     }
 
     #[test]

@@ -210,7 +210,12 @@ fn acceptor(listener: TcpListener, sh: Arc<Shared>, cfg: MjpegConfig) {
                 if sh.connections.load(Ordering::SeqCst) >= cfg.max_clients {
                     let mut s = stream;
                     let _ = s.set_write_timeout(Some(Duration::from_secs(1)));
-                    let _ = respond(&mut s, "503 Service Unavailable", "text/plain", b"too many clients\n");
+                    let _ = respond(
+                        &mut s,
+                        "503 Service Unavailable",
+                        "text/plain",
+                        b"too many clients\n",
+                    );
                     tracing::warn!(%peer, "MJPEG: client refused (max_clients {})", cfg.max_clients);
                     continue;
                 }
@@ -270,11 +275,21 @@ fn serve(stream: TcpStream, sh: &Shared, write_timeout: Duration) -> std::io::Re
     let mut parts = line.split_whitespace();
     let (method, path) = (parts.next().unwrap_or(""), parts.next().unwrap_or(""));
     if method != "GET" && method != "HEAD" {
-        return respond(&mut s, "405 Method Not Allowed", "text/plain", b"GET only\n");
+        return respond(
+            &mut s,
+            "405 Method Not Allowed",
+            "text/plain",
+            b"GET only\n",
+        );
     }
     let path = path.split('?').next().unwrap_or("");
     match path {
-        "/" | "/index.html" => respond(&mut s, "200 OK", "text/html; charset=utf-8", INDEX.as_bytes()),
+        "/" | "/index.html" => respond(
+            &mut s,
+            "200 OK",
+            "text/html; charset=utf-8",
+            INDEX.as_bytes(),
+        ),
         "/snapshot.jpg" => match sh.latest.load_full() {
             Some(j) => respond(&mut s, "200 OK", "image/jpeg", &j),
             None => respond(
