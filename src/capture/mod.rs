@@ -5,8 +5,8 @@
 //! layout, replayed at recorded speed or as fast as possible). Must not touch: rectification, depth,
 //! detection, telemetry — a source only reads and stamps raw pairs.
 //!
-//! Not built yet: live V4L2/UVC or GStreamer cameras through OpenCV `VideoCapture` (needs the `videoio`
-//! feature), the live simulator source, recording pairs to `flight_logs/<flight>/`.
+//! Live V4L2/UVC or GStreamer cameras (pairing by grab stamp, optional recording): [`live`].
+//! Not built yet: the live simulator source.
 
 pub mod live;
 

@@ -17,7 +17,7 @@
 //! │ telemetry strip + health      │ located insulators ± σ        │
 //! └───────────────────────────────┴───────────────────────────────┘
 //! ```
-//! Not built yet: the eframe window, RTP/H.264 and MJPEG streams, the MAVLink camera protocol.
+//! The RTP/H.264 and MJPEG streams are `VideoOut`s in `crate::video`. Not built yet: the eframe window.
 
 use crate::journal::Finding;
 use crate::pipeline::{Alarm, FrameResult, Health, PipelineError, Sink};
