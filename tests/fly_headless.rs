@@ -1,14 +1,15 @@
 //! `linescout fly --headless` end to end: two GStreamer `videotestsrc` pipelines as the cameras, the SITL
 //! vehicle (tests/sitl/vehicle.py replaying the real ArduCopter flight) over UDP, RTP received by
-//! gst-launch-1.0 while flying, MJPEG snapshot over HTTP, pairs recorded; stopped by SIGTERM; then the
-//! journal verifies, the report exists, the recording is a complete, replayable flight folder.
+//! gst-launch-1.0 while flying, MJPEG snapshot over HTTP, pairs recorded; the vehicle disarms (landing:
+//! report written); stopped by SIGTERM; then the journal verifies, the report exists, the recording is a
+//! complete, replayable flight folder.
 //! Needs gst-launch-1.0 (+ good/ugly/libav plugins) and `.venv` (`make setup`); LINESCOUT_SKIP_SITL=1 skips.
 
 use linescout::stereo::StereoRig;
 use serde_json::Value;
 use std::io::{Read, Write};
 use std::net::TcpStream;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -155,14 +156,16 @@ log_every = 5
             .spawn()
             .expect("linescout fly"),
     );
-    // The vehicle: 40 s of the real flight from 60 s in (airborne), into fly's UDP-in port.
+    // The vehicle: the real flight from 258 s in — armed, disarmed at 269.6 s (11.6 s later): fly must see
+    // that landing (disarm after flight) and write the report then.
+    let vehicle_start = Instant::now();
     let _vehicle = Kill(
         Command::new(&py)
             .arg(root().join("tests/sitl/vehicle.py"))
             .arg("--tlog")
             .arg(root().join(FLIGHT))
             .args(["--to", &format!("udpout:127.0.0.1:{mav}")])
-            .args(["--start-s", "60", "--duration-s", "40"])
+            .args(["--start-s", "258", "--duration-s", "30"])
             .stdout(Stdio::null())
             .spawn()
             .expect("vehicle.py"),
@@ -193,8 +196,10 @@ log_every = 5
         (1280, 720),
         "snapshot is the overlay frame"
     );
-    // Fly a few more seconds, then SIGTERM.
-    std::thread::sleep(Duration::from_secs(8));
+    // Fly past the disarm (11.6 s into the vehicle's window) plus a few frames, then SIGTERM.
+    while vehicle_start.elapsed() < Duration::from_secs(17) {
+        std::thread::sleep(Duration::from_millis(200));
+    }
     let pid = fly.0.id().to_string();
     let st = Command::new(&kill).args(["-TERM", &pid]).status().unwrap();
     assert!(st.success());
@@ -231,6 +236,10 @@ log_every = 5
     eprintln!("{v:#}");
     let s = &v["summary"];
     assert_eq!(s["stop_reason"], "stopped");
+    assert!(
+        s["landing_t_us"].as_u64().is_some(),
+        "the disarm after flight was seen as the landing: {s}"
+    );
     assert!(s["processed"].as_u64().unwrap() >= 3, "{s}");
     assert!(v["cameras"]["paired"].as_u64().unwrap() >= s["processed"].as_u64().unwrap());
     assert!(
@@ -284,5 +293,4 @@ log_every = 5
         (Some(640), Some(480))
     );
     assert!(flight.join("rig.yml").is_file());
-    let _ = Path::new(".");
 }
