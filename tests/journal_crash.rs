@@ -189,7 +189,9 @@ fn kill_9_never_loses_a_committed_finding() {
         // Wait for the first commit so every run writes something, then kill at a random moment after it
         // (measured from the first commit, not from spawn: process start-up time varies with the load and
         // the linked libraries, and must not eat the writing window).
-        let mut lines = vec![rx.recv_timeout(Duration::from_secs(60)).expect("first commit")];
+        let mut lines = vec![rx
+            .recv_timeout(Duration::from_secs(60))
+            .expect("first commit")];
         let deadline = Instant::now() + Duration::from_millis(rng.gen_range(30..400));
         while Instant::now() < deadline {
             if let Ok(l) = rx.recv_timeout(Duration::from_millis(5)) {

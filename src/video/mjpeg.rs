@@ -2,15 +2,15 @@
 //! JPEG per part), `/snapshot.jpg` (the latest frame) and a tiny index page at `/`.
 //!
 //! Threads: one encoder (takes the latest frame, encodes it once, hands the bytes to every client), one
-//! acceptor, one per connection. Each client has a one-deep queue: a client that reads slower than the
-//! stream misses frames (counted), a client that stops reading is dropped after the write timeout; neither
+//! acceptor, one per connection. Each client has a one-deep drop-oldest queue: a client that reads slower
+//! than the stream misses frames (counted) and always gets the newest one next, a client that stops reading is dropped after the write timeout; neither
 //! ever holds up the encoder, let alone the pipeline.
 
 use super::{spawn, OutputCounters, OutputStats, StatsHandle, VideoError};
 use crate::overlay::VideoOut;
 use crate::pipeline::{DropPolicy, Link, PipelineError};
 use arc_swap::ArcSwapOption;
-use crossbeam_channel::{Receiver, RecvTimeoutError, Sender, TrySendError};
+use crossbeam_channel::{Receiver, RecvTimeoutError};
 use opencv::core::{Mat, Vector};
 use opencv::imgcodecs;
 use opencv::prelude::*;
@@ -48,7 +48,8 @@ impl Default for MjpegConfig {
 }
 
 struct Client {
-    tx: Sender<Arc<Vec<u8>>>,
+    /// One-deep, drop-oldest: a client that is behind gets the newest frame, not a stale one.
+    link: Link<Arc<Vec<u8>>>,
 }
 
 struct Shared {
@@ -191,14 +192,12 @@ fn encoder(rx: Receiver<Arc<Mat>>, sh: Arc<Shared>, quality: i32) {
         sh.latest.store(Some(jpeg.clone()));
         sh.counters.sent.fetch_add(1, Ordering::Relaxed);
         let mut clients = sh.clients.lock().unwrap_or_else(|p| p.into_inner());
-        clients.retain(|c| match c.tx.try_send(jpeg.clone()) {
-            Ok(()) => true,
-            // The client has not taken the previous frame yet: it misses this one.
-            Err(TrySendError::Full(_)) => {
+        clients.retain(|c| {
+            if !c.link.is_empty() {
+                // The client has not taken the previous frame yet: it misses that one.
                 sh.counters.client_drops.fetch_add(1, Ordering::Relaxed);
-                true
             }
-            Err(TrySendError::Disconnected(_)) => false,
+            c.link.send(jpeg.clone())
         });
     }
 }
@@ -310,15 +309,15 @@ fn serve(stream: TcpStream, sh: &Shared, write_timeout: Duration) -> std::io::Re
 }
 
 fn stream_to(mut s: TcpStream, sh: &Shared) -> std::io::Result<()> {
-    let (tx, rx) = crossbeam_channel::bounded::<Arc<Vec<u8>>>(1);
+    let (link, rx) = Link::<Arc<Vec<u8>>>::new(1, DropPolicy::DropOldest);
     // The latest frame first, so a new viewer sees something at once.
     if let Some(j) = sh.latest.load_full() {
-        let _ = tx.try_send(j);
+        link.send(j);
     }
     sh.clients
         .lock()
         .unwrap_or_else(|p| p.into_inner())
-        .push(Client { tx });
+        .push(Client { link });
     sh.counters.clients_total.fetch_add(1, Ordering::Relaxed);
     write!(
         s,
