@@ -23,3 +23,4 @@ pub mod stereo;
 pub mod telemetry;
 pub mod vegetation;
 pub mod watch;
+pub mod video;

@@ -11,6 +11,7 @@ mod cmd_depth;
 mod cmd_detect;
 mod cmd_eval;
 mod cmd_fieldcal;
+mod cmd_fly;
 mod cmd_journal;
 mod cmd_lines;
 mod cmd_pipe;
@@ -92,6 +93,9 @@ enum Cmd {
     /// The tower deployment: scheduled captures, conductor stage in the field-calibrated ground frame,
     /// journal + report, alarms POSTed to the monitoring centre (with an on-disk outbox).
     Watch(cmd_watch::WatchArgs),
+    /// Fly: live cameras + MAVLink link → pipeline, video streams (RTP/H.264, MJPEG), camera protocol,
+    /// STATUSTEXT, journal and report at landing (see linescout.example.toml).
+    Fly(cmd_fly::FlyArgs),
 }
 
 #[derive(Args)]
@@ -224,6 +228,7 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Sim { cmd } => cmd_sim::run(cmd),
         Cmd::Replay(a) => cmd_pipe::replay(a),
         Cmd::Watch(a) => cmd_watch::watch(a),
+        Cmd::Fly(a) => cmd_fly::fly(a),
     }
 }
 

@@ -20,6 +20,7 @@
 //! The pilot window (`window`, eframe) is one of the [`VideoOut`]s. What the frame shows is chosen by a
 //! shared [`LayerMask`] (the window's toggles): it is one channel, so a toggle changes every output (window,
 //! streams, the frames on disk) from the next composed frame on. The alarm banner is never hidden.
+//! The RTP/H.264 and MJPEG streams are `VideoOut`s in `crate::video`.
 
 use crate::journal::Finding;
 use crate::pipeline::{Alarm, FrameResult, Health, PipelineError, Sink};
@@ -511,6 +512,8 @@ pub struct OverlaySink {
     dir: PathBuf,
     ext: &'static str,
     every: u64,
+    /// Of the composed frames, every N-th goes to disk (0 = none; the video outputs get them all).
+    disk_every: u64,
     seen: u64,
     track: Vec<(f64, f64)>,
     health: Option<Health>,
@@ -537,6 +540,7 @@ impl OverlaySink {
             dir: dir.to_path_buf(),
             ext: "jpg",
             every: every.max(1),
+            disk_every: 1,
             seen: 0,
             track: Vec::new(),
             health: None,
@@ -568,6 +572,12 @@ impl OverlaySink {
         self
     }
     /// Also send every composed frame to `out` (window, stream).
+    /// Write only every `n`-th composed frame to disk (0 = none) while the outputs get every one.
+    pub fn with_disk_every(mut self, n: u64) -> Self {
+        self.disk_every = n;
+        self
+    }
+
     pub fn with_output(mut self, out: Box<dyn VideoOut>) -> Self {
         self.outputs.push(out);
         self
@@ -641,6 +651,11 @@ impl Sink for OverlaySink {
         let t0 = std::time::Instant::now();
         let img = self.compose_and_push(r)?;
         if !self.disk {
+            self.compose_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+            return Ok(());
+        }
+        let composed = (self.seen - 1) / self.every;
+        if self.disk_every == 0 || composed % self.disk_every != 0 {
             self.compose_ms.push(t0.elapsed().as_secs_f64() * 1e3);
             return Ok(());
         }

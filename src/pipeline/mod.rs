@@ -13,6 +13,8 @@
 
 pub mod control;
 pub mod live;
+pub mod live_telemetry;
+pub mod mavlink_sink;
 pub mod replay;
 pub mod sink;
 pub mod source;
@@ -626,6 +628,7 @@ struct Output {
     telemetry: Arc<dyn TelemetrySource>,
     marks: usize,
     frames_with_pose: u64,
+    /// Asked again each frame until it reports a landing (a live flight lands while running).
     landing: Option<u64>,
     landed_done: bool,
     processed: u64,
