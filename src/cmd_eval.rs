@@ -11,6 +11,8 @@ pub enum EvalCmd {
     Insulators(crate::cmd_detect::EvalInsulatorsArgs),
     /// Stereo + GPS positioning of the simulator's insulator strings (true boxes as detections).
     Positioning(EvalPositioningArgs),
+    /// Tree detection (CNN) against boxes (roboflow_trees layout) or CamVid vegetation masks.
+    Trees(crate::cmd_trees::EvalTreesArgs),
 }
 
 #[derive(clap::Args)]
@@ -77,5 +79,6 @@ pub fn run(cmd: EvalCmd) -> anyhow::Result<()> {
         EvalCmd::Lines(a) => crate::cmd_lines::eval_lines(a),
         EvalCmd::Insulators(a) => crate::cmd_detect::eval_insulators(a),
         EvalCmd::Positioning(a) => eval_positioning(a),
+        EvalCmd::Trees(a) => crate::cmd_trees::eval_trees(a),
     }
 }

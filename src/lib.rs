@@ -20,3 +20,4 @@ pub mod sim;
 pub mod stats;
 pub mod stereo;
 pub mod telemetry;
+pub mod trees;

@@ -15,6 +15,7 @@ mod cmd_lines;
 mod cmd_pipe;
 mod cmd_sim;
 mod cmd_telemetry;
+mod cmd_trees;
 
 #[derive(Parser)]
 #[command(
@@ -60,6 +61,11 @@ enum Cmd {
         out: Option<PathBuf>,
         #[arg(long)]
         json: bool,
+    },
+    /// The tree detector (CNN through ONNX Runtime).
+    Trees {
+        #[command(subcommand)]
+        cmd: cmd_trees::TreesCmd,
     },
     /// Accuracy evaluations on folders of data.
     Eval {
@@ -176,6 +182,7 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Rectify(a) => rectify(a),
         Cmd::Demo(a) => demo(a),
         Cmd::Telemetry { cmd } => cmd_telemetry::run(cmd),
+        Cmd::Trees { cmd } => cmd_trees::run(cmd),
         Cmd::Eval { cmd } => cmd_eval::run(cmd),
         Cmd::Bench { cmd } => cmd_bench::run(cmd),
         Cmd::Journal { cmd } => cmd_journal::run(cmd),
