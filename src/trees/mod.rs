@@ -100,15 +100,15 @@ pub struct DetectConfig {
     /// Greedy NMS: a box overlapping a higher-scored one by at least this IoU is dropped.
     pub nms_iou: f64,
     /// ONNX Runtime intra-op threads. 1 by default: on the shared 2-core machine a second spinning worker
-    /// thread costs more than it gains (training measured 10x slower per step with 2 threads under load).
+    /// thread costs more than it gains (a PyTorch training step measured 8x slower in wall time with 2 threads under load).
     pub threads: usize,
 }
 
 impl Default for DetectConfig {
     fn default() -> Self {
         Self {
-            // chosen on the validation split (see assets/models/tree_detector/README.md)
-            score_threshold: 0.3,
+            // best F1 on the validation split (0.2/0.3/0.4/0.5 tried; assets/models/tree_detector/README.md)
+            score_threshold: 0.4,
             top_k: 100,
             nms_iou: 0.5,
             threads: 1,

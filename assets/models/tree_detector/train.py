@@ -382,7 +382,7 @@ def main():
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--lr", type=float, default=3e-3)
     ap.add_argument(
-        "--threads", type=int, default=1, help="1 is ~10x faster than 2 on a loaded 2-core machine (measured)"
+        "--threads", type=int, default=1, help="1 is ~8x faster than 2 on a loaded 2-core machine (measured)"
     )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threshold", type=float, default=0.3, help="score threshold for precision/recall")
