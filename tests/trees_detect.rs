@@ -119,8 +119,9 @@ fn finds_trees_in_held_out_photos() {
     );
 }
 
-/// See assets/models/tree_detector/README.md (test-split recall); set conservatively below it.
-const MIN_FOUND_OF_12: usize = 6;
+/// The committed model finds 10 of these 12 (test-split recall 0.77 at 0.4, model README); a model that
+/// finds fewer than 8 is a regression.
+const MIN_FOUND_OF_12: usize = 8;
 
 fn three_image_folder(coco: bool) -> (tempfile::TempDir, usize) {
     let src = roboflow();
