@@ -13,6 +13,8 @@ pub enum EvalCmd {
     Positioning(EvalPositioningArgs),
     /// Vegetation on a simulator flight: tree heights, conductor lowest points, clearance violations.
     Clearance(crate::cmd_vegetation::EvalClearanceArgs),
+    /// Tree detection (CNN) against boxes (roboflow_trees layout) or CamVid vegetation masks.
+    Trees(crate::cmd_trees::EvalTreesArgs),
 }
 
 #[derive(clap::Args)]
@@ -80,5 +82,6 @@ pub fn run(cmd: EvalCmd) -> anyhow::Result<()> {
         EvalCmd::Insulators(a) => crate::cmd_detect::eval_insulators(a),
         EvalCmd::Positioning(a) => eval_positioning(a),
         EvalCmd::Clearance(a) => crate::cmd_vegetation::eval_clearance(a),
+        EvalCmd::Trees(a) => crate::cmd_trees::eval_trees(a),
     }
 }

@@ -24,3 +24,4 @@ pub mod telemetry;
 pub mod vegetation;
 pub mod watch;
 pub mod video;
+pub mod trees;
