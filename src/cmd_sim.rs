@@ -108,41 +108,87 @@ pub fn run(cmd: SimCmd) -> Result<()> {
     }
 }
 
-/// `linescout bench sim`: renderer speed against a naive all-primitives loop and the 1 s/pair budget.
+/// `linescout bench sim`: renderer speed against the reference renderer, a naive all-primitives loop and
+/// the 1 s/pair budget.
 #[derive(Args)]
 pub struct BenchSimArgs {
     #[arg(long, default_value = "assets/scenes/demo.toml")]
     pub scene: PathBuf,
     #[arg(long, default_value_t = 0.25)]
     pub scale: f64,
-    /// Stereo pairs to render.
+    /// Stereo pairs to render (spread over the flight).
     #[arg(long, default_value_t = 3)]
     pub pairs: usize,
+    /// both (fast and reference on the same frames), fast or reference.
+    #[arg(long, default_value = "both")]
+    pub renderer: String,
     #[arg(long)]
     pub json: bool,
 }
 
 pub fn bench_sim(a: BenchSimArgs) -> Result<()> {
     let (scene, scale, pairs, json) = (a.scene, a.scale, a.pairs, a.json);
-    let r = sim::bench::bench(&scene, scale, pairs)
+    let which = sim::bench::Which::parse(&a.renderer)?;
+    let r = sim::bench::bench(&scene, scale, pairs, which)
         .with_context(|| format!("benchmarking {}", scene.display()))?;
     if json {
         println!("{}", serde_json::to_string(&r)?);
         return Ok(());
     }
     println!(
-        "scene {} at scale {} ({} x {} px), {} threads, {} primitives, {} pairs",
-        r.scene, r.scale, r.image_width, r.image_height, r.threads, r.primitives, r.pairs
+        "scene {} at scale {} ({} x {} px), {} threads, {} primitives, {} pairs at t = {:?} s",
+        r.scene,
+        r.scale,
+        r.image_width,
+        r.image_height,
+        r.threads,
+        r.primitives,
+        r.pairs,
+        r.frame_times_s
     );
-    println!("  measure                          value      peer            ratio");
-    println!("  render, s per stereo pair     {:8.3}", r.s_per_pair);
     println!(
-        "  est. full-res s per pair      {:8.3}      budget 1.000 s  {:6.2}x",
-        r.full_res_s_per_pair_est, r.over_budget_ratio
+        "  measure ({} renderer)              value        peer                  ratio",
+        r.renderer
+    );
+    let opt = |v: Option<f64>| v.map_or("       -".to_string(), |x| format!("{x:8.3}"));
+    println!(
+        "  wall s per stereo pair          {:8.3}     reference {}",
+        r.s_per_pair,
+        opt(r.reference_s_per_pair)
     );
     println!(
-        "  primary ray, us (BVH)         {:8.3}      naive {:8.3}  {:6.1}x faster",
+        "  CPU s per stereo pair           {:8.3}     reference {}   {}x faster",
+        r.cpu_s_per_pair,
+        opt(r.reference_cpu_s_per_pair),
+        opt(r.reference_over_fast_cpu)
+    );
+    println!(
+        "  CPU s / 2 (2 idle cores)        {:8.3}",
+        r.est_wall_2_cores_s_per_pair
+    );
+    println!(
+        "  full res, CPU s / 2 per pair    {:8.3}     budget 1.000 s       {:6.2}x the budget",
+        r.full_res_est_wall_2_cores_s, r.over_budget_ratio
+    );
+    println!(
+        "  full res, wall s per pair       {:8.3}",
+        r.full_res_s_per_pair_est
+    );
+    if let (Some(a), Some(d)) = (r.id_agreement, r.mean_abs_diff_levels) {
+        println!(
+            "  same object id as reference     {:8.5}     mean |difference| {d:.2} levels (8-bit)",
+            a
+        );
+    }
+    println!(
+        "  primary ray, us (BVH)           {:8.3}     naive {:8.3}        {:6.1}x faster",
         r.bvh_trace_us, r.brute_trace_us, r.brute_over_bvh
+    );
+    println!(
+        "  primary ray, us (BVH)           {:8.3}     old BVH {:8.3}      {:6.2}x faster",
+        r.bvh_trace_us,
+        r.ref_bvh_trace_us,
+        r.ref_bvh_trace_us / r.bvh_trace_us.max(1e-12)
     );
     Ok(())
 }

@@ -311,26 +311,461 @@ fn ellipse_distance(x: f64, y: f64, a: f64, b: f64) -> f64 {
     }
 }
 
+/// A primitive in ray-ready form: the per-ray invariants of `Shape::intersect` precomputed with the same
+/// expressions, so the distances (and normals) it returns are bit-identical to `Shape::intersect`'s.
+#[derive(Debug, Clone, Copy)]
+enum Fast {
+    Cyl { a: P3, w: V3, len: f64, r: f64 },
+    Sph { c: P3, axis: V3, k: f64, r_eq: f64 },
+    Cone { apex: P3, height: f64, k: f64 },
+}
+
+impl Fast {
+    fn new(s: &Shape) -> Self {
+        match *s {
+            Shape::Cylinder { a, b, r } => {
+                let axis_v = b - a;
+                let len = axis_v.norm();
+                Fast::Cyl {
+                    a,
+                    w: axis_v / len,
+                    len,
+                    r,
+                }
+            }
+            Shape::Spheroid {
+                c,
+                axis,
+                r_eq,
+                r_pol,
+            } => Fast::Sph {
+                c,
+                axis,
+                k: r_eq / r_pol - 1.0,
+                r_eq,
+            },
+            Shape::Cone {
+                apex,
+                height,
+                r_base,
+            } => Fast::Cone {
+                apex,
+                height,
+                k: r_base / height,
+            },
+        }
+    }
+
+    /// Nearest distance in (t_min, t_max); the normal is computed only for the final hit (`normal`).
+    #[inline(always)]
+    fn hit_t(&self, ray: &Ray, t_min: f64, t_max: f64) -> Option<f64> {
+        match *self {
+            Fast::Cyl { a, w, len, r } => {
+                let oc = ray.origin - a;
+                let d_par = ray.dir.dot(&w);
+                let o_par = oc.dot(&w);
+                let d_perp = ray.dir - w * d_par;
+                let o_perp = oc - w * o_par;
+                let qa = d_perp.norm_squared();
+                if qa < 1e-18 {
+                    return None;
+                }
+                let qb = d_perp.dot(&o_perp);
+                let qc = o_perp.norm_squared() - r * r;
+                let disc = qb * qb - qa * qc;
+                if disc < 0.0 {
+                    return None;
+                }
+                let s = disc.sqrt();
+                for t in [(-qb - s) / qa, (-qb + s) / qa] {
+                    if t > t_min && t < t_max {
+                        let h = o_par + t * d_par;
+                        if (0.0..=len).contains(&h) {
+                            return Some(t);
+                        }
+                    }
+                }
+                None
+            }
+            Fast::Sph { c, axis, k, r_eq } => {
+                let squash = |v: V3| v + axis * (k * v.dot(&axis));
+                let o = squash(ray.origin - c);
+                let d = squash(ray.dir);
+                let qa = d.norm_squared();
+                let qb = o.dot(&d);
+                let qc = o.norm_squared() - r_eq * r_eq;
+                let disc = qb * qb - qa * qc;
+                if disc < 0.0 {
+                    return None;
+                }
+                let s = disc.sqrt();
+                [(-qb - s) / qa, (-qb + s) / qa]
+                    .into_iter()
+                    .find(|t| *t > t_min && *t < t_max)
+            }
+            Fast::Cone { apex, height, k } => {
+                let k2 = k * k;
+                let o = ray.origin - apex;
+                let d = ray.dir;
+                let qa = d.x * d.x + d.y * d.y - k2 * d.z * d.z;
+                let qb = o.x * d.x + o.y * d.y - k2 * o.z * d.z;
+                let qc = o.x * o.x + o.y * o.y - k2 * o.z * o.z;
+                let mut ts = [f64::NAN; 2];
+                if qa.abs() < 1e-14 {
+                    if qb.abs() > 1e-14 {
+                        ts[0] = -qc / (2.0 * qb);
+                    }
+                } else {
+                    let disc = qb * qb - qa * qc;
+                    if disc < 0.0 {
+                        return None;
+                    }
+                    let s = disc.sqrt();
+                    let (t0, t1) = ((-qb - s) / qa, (-qb + s) / qa);
+                    ts = if t0 < t1 { [t0, t1] } else { [t1, t0] };
+                }
+                for t in ts {
+                    if t.is_finite() && t > t_min && t < t_max {
+                        let pz = o.z + d.z * t;
+                        if pz <= 0.0 && pz >= -height {
+                            return Some(t);
+                        }
+                    }
+                }
+                None
+            }
+        }
+    }
+
+    /// Outward unit normal at the hit distance `t` found by `hit_t` (the same arithmetic as `Shape::intersect`).
+    fn normal(&self, ray: &Ray, t: f64) -> V3 {
+        match *self {
+            Fast::Cyl { a, w, r, .. } => {
+                let oc = ray.origin - a;
+                let d_par = ray.dir.dot(&w);
+                let o_par = oc.dot(&w);
+                let d_perp = ray.dir - w * d_par;
+                let o_perp = oc - w * o_par;
+                (o_perp + d_perp * t) / r
+            }
+            Fast::Sph { c, axis, k, .. } => {
+                let squash = |v: V3| v + axis * (k * v.dot(&axis));
+                let o = squash(ray.origin - c);
+                let d = squash(ray.dir);
+                squash(o + d * t).normalize()
+            }
+            Fast::Cone { apex, k, .. } => {
+                let p = (ray.origin - apex) + ray.dir * t;
+                let rxy = (p.x * p.x + p.y * p.y).sqrt().max(1e-9);
+                V3::new(p.x / rxy, p.y / rxy, k).normalize()
+            }
+        }
+    }
+}
+
 #[derive(Debug, Clone, Copy)]
 struct Node {
+    min: [f64; 3],
+    max: [f64; 3],
+    /// Leaf: first primitive index; inner: index of the right child (the left child is the next node).
+    start: u32,
+    count: u32,
+}
+
+impl Node {
+    /// Entry distance of the ray into the box if it enters before `t_max` (branch-free slabs).
+    #[inline(always)]
+    fn slab(&self, o: &[f64; 3], inv: &[f64; 3], t_max: f64) -> Option<f64> {
+        // `inv` is finite (see `inv_dir`), so no NaN reaches these plain compare-selects.
+        let mut t0: f64 = 0.0;
+        let mut t1 = t_max;
+        for k in 0..3 {
+            let a = (self.min[k] - o[k]) * inv[k];
+            let b = (self.max[k] - o[k]) * inv[k];
+            let (lo, hi) = if a < b { (a, b) } else { (b, a) };
+            t0 = if lo > t0 { lo } else { t0 };
+            t1 = if hi < t1 { hi } else { t1 };
+        }
+        (t0 <= t1).then_some(t0)
+    }
+}
+
+/// A binary BVH built with the surface-area heuristic (12 bins per axis); traversal visits the nearer child
+/// first and skips stacked nodes that start beyond the current nearest hit. Primitives are stored in a
+/// ray-ready form (`Fast`); the normal is computed once, for the final hit.
+pub struct Bvh {
+    pub prims: Vec<Prim>,
+    fast: Vec<Fast>,
+    nodes: Vec<Node>,
+    /// The input primitives in their original order, for the lazily built reference BVH.
+    original: Vec<Prim>,
+    reference: std::sync::OnceLock<RefBvh>,
+}
+
+const STACK: usize = 96;
+const MAX_LEAF: usize = 6;
+
+impl Bvh {
+    pub fn build(prims: Vec<Prim>) -> Self {
+        let original = prims.clone();
+        let mut items: Vec<(Aabb, P3, Prim)> = prims
+            .into_iter()
+            .map(|p| {
+                let bb = p.shape.aabb();
+                (bb, bb.centre(), p)
+            })
+            .collect();
+        let mut nodes = Vec::with_capacity(items.len() * 2);
+        if !items.is_empty() {
+            let n = items.len();
+            sah_build(&mut items, 0, n, 0, &mut nodes);
+        }
+        let prims: Vec<Prim> = items.into_iter().map(|(_, _, p)| p).collect();
+        let fast = prims.iter().map(|p| Fast::new(&p.shape)).collect();
+        Self {
+            prims,
+            fast,
+            nodes,
+            original,
+            reference: std::sync::OnceLock::new(),
+        }
+    }
+
+    /// The original median-split BVH over the same primitives (built on first use).
+    pub fn reference(&self) -> &RefBvh {
+        self.reference
+            .get_or_init(|| RefBvh::build(self.original.clone()))
+    }
+
+    pub fn bounds(&self) -> Aabb {
+        self.nodes.first().map_or_else(Aabb::empty, |n| Aabb {
+            min: P3::from(n.min),
+            max: P3::from(n.max),
+        })
+    }
+
+    /// Nearest hit closer than `t_max`.
+    pub fn intersect(&self, ray: &Ray, t_max: f64) -> Option<Hit> {
+        let (t, i) = self.traverse(ray, t_max, false)?;
+        let p = &self.prims[i];
+        Some(Hit {
+            t,
+            normal: self.fast[i].normal(ray, t),
+            obj: p.obj,
+            mat: p.mat,
+        })
+    }
+
+    /// Whether anything blocks the ray before `t_max` (shadow rays: the first hit ends the search).
+    pub fn occluded(&self, ray: &Ray, t_max: f64) -> bool {
+        self.traverse(ray, t_max, true).is_some()
+    }
+
+    #[inline(always)]
+    fn traverse(&self, ray: &Ray, t_max: f64, any: bool) -> Option<(f64, usize)> {
+        let root = self.nodes.first()?;
+        let o = [ray.origin.x, ray.origin.y, ray.origin.z];
+        let inv = [inv_dir(ray.dir.x), inv_dir(ray.dir.y), inv_dir(ray.dir.z)];
+        root.slab(&o, &inv, t_max)?;
+        let mut best: Option<(f64, usize)> = None;
+        let mut t_best = t_max;
+        let mut stack = [(0u32, 0f64); STACK];
+        let mut sp = 0usize;
+        let mut ni = 0usize;
+        loop {
+            let node = &self.nodes[ni];
+            if node.count > 0 {
+                let s = node.start as usize;
+                for i in s..s + node.count as usize {
+                    if let Some(t) = self.fast[i].hit_t(ray, 1e-6, t_best) {
+                        t_best = t;
+                        best = Some((t, i));
+                        if any {
+                            return best;
+                        }
+                    }
+                }
+            } else {
+                let (l, r) = (ni + 1, node.start as usize);
+                let tl = self.nodes[l].slab(&o, &inv, t_best);
+                let tr = self.nodes[r].slab(&o, &inv, t_best);
+                match (tl, tr) {
+                    (Some(a), Some(b)) => {
+                        let (near, far, t_far) = if a <= b { (l, r, b) } else { (r, l, a) };
+                        // The build caps the depth, so the stack cannot overflow.
+                        stack[sp] = (far as u32, t_far);
+                        sp += 1;
+                        ni = near;
+                        continue;
+                    }
+                    (Some(_), None) => {
+                        ni = l;
+                        continue;
+                    }
+                    (None, Some(_)) => {
+                        ni = r;
+                        continue;
+                    }
+                    (None, None) => {}
+                }
+            }
+            // Pop the next node that can still hold a nearer hit.
+            loop {
+                if sp == 0 {
+                    return best;
+                }
+                sp -= 1;
+                let (n, t_entry) = stack[sp];
+                if t_entry <= t_best {
+                    ni = n as usize;
+                    break;
+                }
+            }
+        }
+    }
+}
+
+/// 1 / d, with d = 0 mapped to a huge finite value (an axis-parallel ray then gets ±1e300 slab
+/// distances instead of ∞ · 0 = NaN).
+#[inline(always)]
+fn inv_dir(d: f64) -> f64 {
+    if d == 0.0 {
+        1e300
+    } else {
+        1.0 / d
+    }
+}
+
+fn surface_area(b: &Aabb) -> f64 {
+    let e = b.max - b.min;
+    if e.x < 0.0 {
+        return 0.0;
+    }
+    2.0 * (e.x * e.y + e.y * e.z + e.z * e.x)
+}
+
+/// Binned SAH split of `items[lo..hi]`; depth is capped below the traversal stack size.
+fn sah_build(
+    items: &mut [(Aabb, P3, Prim)],
+    lo: usize,
+    hi: usize,
+    depth: usize,
+    nodes: &mut Vec<Node>,
+) -> usize {
+    let bb = items[lo..hi]
+        .iter()
+        .fold(Aabb::empty(), |b, it| b.union(&it.0));
+    let me = nodes.len();
+    nodes.push(Node {
+        min: [bb.min.x, bb.min.y, bb.min.z],
+        max: [bb.max.x, bb.max.y, bb.max.z],
+        start: lo as u32,
+        count: (hi - lo) as u32,
+    });
+    let n = hi - lo;
+    if n <= 2 {
+        return me;
+    }
+    let cb = items[lo..hi].iter().fold(Aabb::empty(), |b, it| {
+        b.union(&Aabb {
+            min: it.1,
+            max: it.1,
+        })
+    });
+    const BINS: usize = 12;
+    // (cost, axis, split bin) of the best plane.
+    let mut best: Option<(f64, usize, usize)> = None;
+    for axis in 0..3 {
+        let (c0, c1) = (cb.min[axis], cb.max[axis]);
+        if c1 - c0 < 1e-9 {
+            continue;
+        }
+        let scale = BINS as f64 / (c1 - c0);
+        let bin_of = |c: &P3| (((c[axis] - c0) * scale) as usize).min(BINS - 1);
+        let mut bins = [(Aabb::empty(), 0usize); BINS];
+        for it in &items[lo..hi] {
+            let b = &mut bins[bin_of(&it.1)];
+            b.0 = b.0.union(&it.0);
+            b.1 += 1;
+        }
+        // Sweep from the right for the right-hand areas, then from the left.
+        let mut right = [(0.0, 0usize); BINS];
+        let (mut acc, mut cnt) = (Aabb::empty(), 0);
+        for i in (1..BINS).rev() {
+            acc = acc.union(&bins[i].0);
+            cnt += bins[i].1;
+            right[i] = (surface_area(&acc), cnt);
+        }
+        let (mut acc, mut cnt) = (Aabb::empty(), 0);
+        for i in 0..BINS - 1 {
+            acc = acc.union(&bins[i].0);
+            cnt += bins[i].1;
+            let (ra, rc) = right[i + 1];
+            if cnt == 0 || rc == 0 {
+                continue;
+            }
+            let cost = surface_area(&acc) * cnt as f64 + ra * rc as f64;
+            if best.is_none_or(|b| cost < b.0) {
+                best = Some((cost, axis, i + 1));
+            }
+        }
+    }
+    let leaf_cost = surface_area(&bb) * n as f64;
+    let split = match best {
+        // Traversal costs about one primitive test per child box.
+        Some((cost, axis, bin))
+            if (n > MAX_LEAF || cost + 1.0 * surface_area(&bb) < leaf_cost)
+                && depth + 2 < STACK =>
+        {
+            let (c0, c1) = (cb.min[axis], cb.max[axis]);
+            let scale = BINS as f64 / (c1 - c0);
+            let mut mid = lo;
+            for i in lo..hi {
+                let b = (((items[i].1[axis] - c0) * scale) as usize).min(BINS - 1);
+                if b < bin {
+                    items.swap(i, mid);
+                    mid += 1;
+                }
+            }
+            mid
+        }
+        _ if n > MAX_LEAF && depth + 2 < STACK => {
+            // No usable plane (coincident centroids): split in the middle.
+            lo + n / 2
+        }
+        _ => return me,
+    };
+    if split == lo || split == hi {
+        return me;
+    }
+    sah_build(items, lo, split, depth + 1, nodes);
+    let right = sah_build(items, split, hi, depth + 1, nodes);
+    nodes[me].start = right as u32;
+    nodes[me].count = 0;
+    me
+}
+
+#[derive(Debug, Clone, Copy)]
+struct RefNode {
     bb: Aabb,
     /// Leaf: first primitive index; inner: index of the right child (left child is next).
     start: u32,
     count: u32,
 }
 
-/// A binary BVH built by median split on the longest centroid axis; leaves hold ≤ 4 primitives.
-pub struct Bvh {
+/// The original BVH (median split on the longest centroid axis, leaves of ≤ 4 primitives, children visited
+/// in a fixed order): kept unchanged for the reference renderer, so `bench sim` compares against the old code.
+pub struct RefBvh {
     pub prims: Vec<Prim>,
-    nodes: Vec<Node>,
+    nodes: Vec<RefNode>,
 }
 
-impl Bvh {
+impl RefBvh {
     pub fn build(mut prims: Vec<Prim>) -> Self {
         let mut nodes = Vec::with_capacity(prims.len() * 2);
         if !prims.is_empty() {
             let n = prims.len();
-            build_rec(&mut prims, 0, n, &mut nodes);
+            ref_build_rec(&mut prims, 0, n, &mut nodes);
         }
         Self { prims, nodes }
     }
@@ -391,12 +826,12 @@ impl Bvh {
     }
 }
 
-fn build_rec(prims: &mut [Prim], lo: usize, hi: usize, nodes: &mut Vec<Node>) -> usize {
+fn ref_build_rec(prims: &mut [Prim], lo: usize, hi: usize, nodes: &mut Vec<RefNode>) -> usize {
     let bb = prims[lo..hi]
         .iter()
         .fold(Aabb::empty(), |b, p| b.union(&p.shape.aabb()));
     let me = nodes.len();
-    nodes.push(Node {
+    nodes.push(RefNode {
         bb,
         start: lo as u32,
         count: (hi - lo) as u32,
@@ -420,8 +855,8 @@ fn build_rec(prims: &mut [Prim], lo: usize, hi: usize, nodes: &mut Vec<Node>) ->
     prims[lo..hi].select_nth_unstable_by(mid - lo, |a, b| {
         a.shape.aabb().centre()[axis].total_cmp(&b.shape.aabb().centre()[axis])
     });
-    build_rec(prims, lo, mid, nodes);
-    let right = build_rec(prims, mid, hi, nodes);
+    ref_build_rec(prims, lo, mid, nodes);
+    let right = ref_build_rec(prims, mid, hi, nodes);
     nodes[me].start = right as u32;
     nodes[me].count = 0;
     me

@@ -10,7 +10,9 @@ pub mod bench;
 pub mod flight;
 pub mod geo;
 pub mod geom;
+pub mod ground;
 pub mod render;
+pub mod render_ref;
 pub mod scene;
 pub mod tlog;
 pub mod truth;
@@ -91,7 +93,7 @@ pub fn distorted_rig(dist: &[f64]) -> Result<StereoRig> {
 
 /// Bumped whenever the renderer, flight or truth change what a recording contains, so `--reuse` and
 /// `linescout demo` do not keep a folder made by older code.
-pub const OUTPUT_VERSION: u32 = 3;
+pub const OUTPUT_VERSION: u32 = 4;
 
 /// Options of one recording.
 #[derive(Debug, Clone)]
@@ -176,6 +178,14 @@ fn write(path: &Path, data: &[u8]) -> Result<()> {
         path: path.to_path_buf(),
         source: e,
     })
+}
+
+/// Which renderer draws the images: `Fast` for everything; `Reference` (the renderer before the speed work)
+/// only for `bench sim` and comparison tests.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Renderer {
+    Fast,
+    Reference,
 }
 
 /// A loaded simulation: world, flight plan and the (scaled) rig.
@@ -294,9 +304,23 @@ impl Simulation {
 
     /// Render both cameras at flight time `t_s` (in parallel over rows, one camera after the other).
     pub fn render_pair(&self, t_s: f64, frame_seed: u64) -> (Rendered, Rendered, CameraShot) {
+        self.render_pair_with(t_s, frame_seed, Renderer::Fast)
+    }
+
+    /// `render_pair` with a chosen renderer (the reference one is for benchmarks and comparisons).
+    pub fn render_pair_with(
+        &self,
+        t_s: f64,
+        frame_seed: u64,
+        renderer: Renderer,
+    ) -> (Rendered, Rendered, CameraShot) {
         let (ls, rs) = self.shots(t_s, frame_seed);
-        let l = render::render(&self.world, &ls);
-        let r = render::render(&self.world, &rs);
+        let f = match renderer {
+            Renderer::Fast => render::render,
+            Renderer::Reference => render_ref::render,
+        };
+        let l = f(&self.world, &ls);
+        let r = f(&self.world, &rs);
         (l, r, ls)
     }
 }

@@ -5,6 +5,7 @@
 //! sensor noise. Rows run in parallel on rayon.
 
 use super::geom::{Hit, Material, Ray};
+use super::ground::GroundBounds;
 use super::scene::{World, OBJ_SKY, OBJ_TERRAIN};
 use crate::stereo::CameraIntrinsics;
 use nalgebra::{Matrix3, Point2, Point3, Vector3};
@@ -64,23 +65,45 @@ pub struct Rendered {
 
 /// Nearest surface along a ray: (distance, object id, normal, material); terrain and sky included.
 pub fn trace(world: &World, ray: &Ray) -> (f64, u32, V3, Option<Material>) {
-    let hit: Option<Hit> = world.bvh.intersect(ray, FAR_M);
-    let t_obj = hit.map_or(FAR_M, |h| h.t);
-    if let Some(t) = world.terrain.intersect(&ray.origin, &ray.dir, t_obj) {
-        if t < t_obj {
+    trace_with(world, None, ray)
+}
+
+/// `trace` with the ground search accelerated by `ground` (what `render` uses).
+pub fn trace_with(
+    world: &World,
+    ground: Option<&GroundBounds>,
+    ray: &Ray,
+) -> (f64, u32, V3, Option<Material>) {
+    // The ground first: its distance bounds the object search, so everything behind the ground is culled
+    // at the BVH's top boxes (the same nearest surface as searching objects first).
+    let t_ground = match ground {
+        Some(g) => g.intersect(world, &ray.origin, &ray.dir, FAR_M),
+        None => world.terrain.intersect(&ray.origin, &ray.dir, FAR_M),
+    };
+    let hit: Option<Hit> = world.bvh.intersect(ray, t_ground.unwrap_or(FAR_M));
+    match (hit, t_ground) {
+        (Some(h), _) => (h.t, h.obj, h.normal, Some(h.mat)),
+        (None, Some(t)) => {
             let p = ray.origin + ray.dir * t;
-            return (
+            (
                 t,
                 OBJ_TERRAIN,
-                world.terrain.normal(p.x, p.y),
+                ground_normal(world, p.x, p.y),
                 Some(Material::Terrain),
-            );
+            )
         }
+        (None, None) => (f64::INFINITY, OBJ_SKY, V3::zeros(), None),
     }
-    match hit {
-        Some(h) => (h.t, h.obj, h.normal, Some(h.mat)),
-        None => (f64::INFINITY, OBJ_SKY, V3::zeros(), None),
-    }
+}
+
+/// Ground normal from central differences of the height model over ±0.5 m (four grid lookups instead of
+/// the analytic gradient's six cosines; the hills' shortest wavelength is 17 m, so the two agree to well
+/// under a tenth of a degree).
+fn ground_normal(world: &World, x: f64, y: f64) -> V3 {
+    let t = &world.terrain;
+    let gx = t.height(x + 0.5, y) - t.height(x - 0.5, y);
+    let gy = t.height(x, y + 0.5) - t.height(x, y - 0.5);
+    V3::new(-gx, -gy, 1.0).normalize()
 }
 
 fn hash3(x: i64, y: i64, z: i64) -> f64 {
@@ -234,8 +257,8 @@ fn material(world: &World, mat: Material, p: &P3, n: &V3, fp: f64) -> Surf {
 }
 
 /// Linear radiance seen along `ray`, with `pix_angle` the angular size of a pixel (texture filtering).
-fn radiance(world: &World, ray: &Ray, pix_angle: f64) -> (V3, u32, f64) {
-    let (t, obj, n, mat) = trace(world, ray);
+fn radiance(world: &World, g: &GroundBounds, ray: &Ray, pix_angle: f64) -> (V3, u32, f64) {
+    let (t, obj, n, mat) = trace_with(world, Some(g), ray);
     let Some(mat) = mat else {
         return (sky(world, &ray.dir), obj, t);
     };
@@ -296,20 +319,51 @@ fn radiance(world: &World, ray: &Ray, pix_angle: f64) -> (V3, u32, f64) {
     (c, obj, t)
 }
 
+/// sRGB encoding of linear [0, 1] to [0, 255] by a 4096-interval table with linear interpolation (off the
+/// exact curve by < 0.005 levels, a `powf` per channel saved).
 fn to_srgb8(x: f64) -> f64 {
-    let x = x.clamp(0.0, 1.0);
-    let s = if x <= 0.003_130_8 {
-        12.92 * x
-    } else {
-        1.055 * x.powf(1.0 / 2.4) - 0.055
-    };
-    s * 255.0
+    static LUT: std::sync::OnceLock<Vec<f32>> = std::sync::OnceLock::new();
+    const N: usize = 4096;
+    let lut = LUT.get_or_init(|| {
+        (0..=N + 1)
+            .map(|i| {
+                let x = (i as f64 / N as f64).min(1.0);
+                let s = if x <= 0.003_130_8 {
+                    12.92 * x
+                } else {
+                    1.055 * x.powf(1.0 / 2.4) - 0.055
+                };
+                (s * 255.0) as f32
+            })
+            .collect()
+    });
+    let f = x.clamp(0.0, 1.0) * N as f64;
+    let i = f as usize;
+    let (a, b) = (lut[i] as f64, lut[i + 1] as f64);
+    a + (b - a) * (f - i as f64)
 }
 
-fn gauss(rng: &mut ChaCha8Rng) -> f64 {
-    let u1: f64 = rng.gen::<f64>().max(1e-12);
-    let u2: f64 = rng.gen();
-    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+/// 65 536 standard normal deviates (Box–Muller from a fixed seed): sensor noise indexes them with a
+/// per-pixel hash instead of drawing from a generator (deterministic, and cheaper than ln/cos per sample).
+fn gauss_table() -> &'static [f32] {
+    static T: std::sync::OnceLock<Vec<f32>> = std::sync::OnceLock::new();
+    T.get_or_init(|| {
+        let mut rng = ChaCha8Rng::seed_from_u64(0x6A05_5EED);
+        (0..1 << 16)
+            .map(|_| {
+                let u1: f64 = rng.gen::<f64>().max(1e-12);
+                let u2: f64 = rng.gen();
+                ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32
+            })
+            .collect()
+    })
+}
+
+fn splitmix64(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
 }
 
 /// Rotated-grid offsets of the 4 extra anti-aliasing samples (and their exposure fractions).
@@ -320,14 +374,22 @@ const AA: [(f64, f64, f64); 4] = [
     (-0.375, 0.125, 0.875),
 ];
 
+type Rgb = [f32; 3];
+
+fn rgb(c: &V3) -> Rgb {
+    [c.x as f32, c.y as f32, c.z as f32]
+}
+
 /// Render one camera.
 pub fn render(world: &World, shot: &CameraShot) -> Rendered {
     let (w, h) = (shot.width as usize, shot.height as usize);
     let pix_angle = 1.0 / shot.intr.fx();
-    let mut lin = vec![V3::zeros(); w * h];
+    // Linear radiance in f32: half the memory traffic of f64 triples, far below 8-bit quantisation.
+    let mut lin: Vec<Rgb> = vec![[0.0; 3]; w * h];
     let mut ids = vec![0u32; w * h];
     let mut range = vec![0f32; w * h];
     let blur = shot.motion_blur;
+    let ground = world.ground_bounds();
     // Pass 1: centre samples (with motion blur: every pixel gets all time samples).
     lin.par_chunks_mut(w)
         .zip(ids.par_chunks_mut(w))
@@ -335,12 +397,14 @@ pub fn render(world: &World, shot: &CameraShot) -> Rendered {
         .enumerate()
         .for_each(|(y, ((lr, ir), rr))| {
             for x in 0..w {
-                let (c, id, t) = radiance(world, &shot.ray(x as f64, y as f64, 0.5), pix_angle);
+                let (c, id, t) =
+                    radiance(world, ground, &shot.ray(x as f64, y as f64, 0.5), pix_angle);
                 let mut acc = c;
                 if blur {
                     for (dx, dy, tf) in AA {
                         acc += radiance(
                             world,
+                            ground,
                             &shot.ray(x as f64 + dx, y as f64 + dy, tf),
                             pix_angle,
                         )
@@ -348,7 +412,7 @@ pub fn render(world: &World, shot: &CameraShot) -> Rendered {
                     }
                     acc /= 5.0;
                 }
-                lr[x] = acc;
+                lr[x] = rgb(&acc);
                 ir[x] = id;
                 rr[x] = t as f32;
             }
@@ -373,22 +437,24 @@ pub fn render(world: &World, shot: &CameraShot) -> Rendered {
             }
             e
         };
-        let extra: Vec<(usize, V3)> = (0..h)
+        let extra: Vec<(usize, Rgb)> = (0..h)
             .into_par_iter()
             .flat_map_iter(|y| {
                 let mut v = Vec::new();
                 for x in 0..w {
                     if edge(x, y) {
-                        let mut acc = lin[y * w + x];
+                        let c0 = lin[y * w + x];
+                        let mut acc = V3::new(c0[0] as f64, c0[1] as f64, c0[2] as f64);
                         for (dx, dy, _) in AA {
                             acc += radiance(
                                 world,
+                                ground,
                                 &shot.ray(x as f64 + dx, y as f64 + dy, 0.5),
                                 pix_angle,
                             )
                             .0;
                         }
-                        v.push((y * w + x, acc / 5.0));
+                        v.push((y * w + x, rgb(&(acc / 5.0))));
                     }
                 }
                 v
@@ -401,18 +467,23 @@ pub fn render(world: &World, shot: &CameraShot) -> Rendered {
     // Sensor: vignetting, gain and white balance, sRGB encoding, noise, quantisation.
     let (cx, cy) = (shot.intr.cx(), shot.intr.cy());
     let r_norm = 1.0 / ((w * w + h * h) as f64 / 4.0);
+    let gt = gauss_table();
     let mut bgr = vec![0u8; w * h * 3];
     bgr.par_chunks_mut(w * 3).enumerate().for_each(|(y, row)| {
-        let mut rng = ChaCha8Rng::seed_from_u64(shot.noise_seed ^ ((y as u64) << 32) ^ 0x5EED);
+        let row_key = splitmix64(shot.noise_seed ^ 0x5EED_0000_0000) ^ ((y as u64) << 32);
+        let dy2 = (y as f64 - cy).powi(2);
         for x in 0..w {
-            let r2 = ((x as f64 - cx).powi(2) + (y as f64 - cy).powi(2)) * r_norm;
+            let r2 = ((x as f64 - cx).powi(2) + dy2) * r_norm;
             let vig = 1.0 - 0.18 * r2;
-            let c = lin[y * w + x] * (0.95 * shot.gain * vig);
-            for (k, ch) in [2usize, 1, 0].into_iter().enumerate() {
-                let v = to_srgb8(c[ch] * shot.white_balance[ch]);
+            let k = 0.95 * shot.gain * vig;
+            let c = lin[y * w + x];
+            let bits = splitmix64(row_key ^ x as u64);
+            for (j, ch) in [2usize, 1, 0].into_iter().enumerate() {
+                let v = to_srgb8(c[ch] as f64 * k * shot.white_balance[ch]);
                 let sigma = shot.noise_sigma * (0.6 + 0.4 * (v / 255.0).sqrt() * 2.0);
-                let q = (v + sigma * gauss(&mut rng)).round().clamp(0.0, 255.0);
-                row[x * 3 + k] = q as u8;
+                let g = gt[((bits >> (16 * j)) & 0xFFFF) as usize] as f64;
+                let q = (v + sigma * g).round().clamp(0.0, 255.0);
+                row[x * 3 + j] = q as u8;
             }
         }
     });

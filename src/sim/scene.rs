@@ -422,8 +422,16 @@ impl Terrain {
         V3::new(-gx, -gy, 1.0).normalize()
     }
 
+    /// Bound on the second directional derivative of the analytic height (bounds between samples).
+    pub fn curvature_bound(&self) -> f64 {
+        self.waves
+            .iter()
+            .map(|(a, kx, ky, _)| a.abs() * (kx * kx + ky * ky))
+            .sum()
+    }
+
     /// Bound on |∇h| for conservative ray marching.
-    fn slope_bound(&self) -> f64 {
+    pub fn slope_bound(&self) -> f64 {
         self.waves
             .iter()
             .map(|(a, kx, ky, _)| a.abs() * (kx * kx + ky * ky).sqrt())
@@ -543,9 +551,17 @@ pub struct World {
     pub conductors: Vec<ConductorInfo>,
     pub trees: Vec<TreeInfo>,
     pub sun_dir: V3,
+    /// Ground-search bounds of the renderer, built on first use.
+    pub ground: std::sync::OnceLock<super::ground::GroundBounds>,
 }
 
 impl World {
+    /// The renderer's ground-search bounds (built once).
+    pub fn ground_bounds(&self) -> &super::ground::GroundBounds {
+        self.ground
+            .get_or_init(|| super::ground::GroundBounds::new(self))
+    }
+
     pub fn build(cfg: SceneConfig) -> Self {
         let frame = LocalFrame::new(cfg.reference);
         let az = cfg.line.azimuth_deg.to_radians();
@@ -708,6 +724,7 @@ impl World {
             conductors,
             trees,
             sun_dir,
+            ground: std::sync::OnceLock::new(),
         }
     }
 

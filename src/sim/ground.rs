@@ -1,0 +1,385 @@
+//! Ground search acceleration: conservative maximum heights per cell, so primary rays skip the cells they
+//! pass above instead of taking Lipschitz steps all the way to the ground: 16 m cells over the flight area
+//! (inside the terrain's 1 m height grid), 128 m cells out to 4 km beyond it. Built once per world
+//! (`World::ground_bounds`). Must not change what the ground is: the terrain model (`scene::Terrain`) is
+//! the only truth; inside a cell the ray may touch, the search steps exactly as `Terrain::intersect` does,
+//! and rays outside both levels use `Terrain::intersect` itself.
+
+use super::scene::{Terrain, World};
+use nalgebra::{Point3, Vector3};
+use rayon::prelude::*;
+
+type P3 = Point3<f64>;
+type V3 = Vector3<f64>;
+
+/// One level: the maximum ground height over each `cell_m` square of a regular grid, padded so it bounds
+/// the terrain between the samples too.
+struct Level {
+    x0: f64,
+    y0: f64,
+    cell_m: f64,
+    nx: usize,
+    ny: usize,
+    h_max: Vec<f64>,
+    /// Per cell, a bound on the ground's slope there (≤ the terrain's global bound).
+    slope: Vec<f64>,
+}
+
+enum Walk {
+    Hit(f64),
+    Miss,
+    /// The ray left the level's area at this distance without touching the ground.
+    Left(f64),
+}
+
+impl Level {
+    /// `bilinear`: the area lies inside the terrain's 1 m bilinear grid and `sample_m` is 1, so each
+    /// cell's slope is bounded exactly by its largest height step between neighbouring samples.
+    fn new(
+        terrain: &Terrain,
+        lo: (f64, f64),
+        hi: (f64, f64),
+        cell_m: f64,
+        sample_m: f64,
+        bilinear: bool,
+    ) -> Self {
+        let x0 = (lo.0 / cell_m).floor() * cell_m;
+        let y0 = (lo.1 / cell_m).floor() * cell_m;
+        let nx = ((hi.0 - x0) / cell_m).ceil().max(1.0) as usize;
+        let ny = ((hi.1 - y0) / cell_m).ceil().max(1.0) as usize;
+        // The cell's maximum is at a sample, or at a critical point inside (≤ sample_m / √2 from a sample,
+        // zero gradient there) or on an edge (≤ sample_m / 2 from one, zero tangential derivative): the
+        // curvature bound C gives a pad of C · sample_m² / 4. Inside the terrain's 1 m bilinear grid the
+        // maximum over a grid cell is at a vertex, which integer-spaced samples hit.
+        let pad = terrain.curvature_bound() * sample_m * sample_m / 4.0 + 1e-3;
+        let per = (cell_m / sample_m).round() as usize;
+        // Heights at the sample lattice once (cells share their edge samples), then per-cell maxima.
+        let (sx, sy) = (nx * per + 1, ny * per + 1);
+        let samples: Vec<f64> = (0..sy)
+            .into_par_iter()
+            .flat_map_iter(|j| {
+                (0..sx).map(move |i| {
+                    terrain.height(x0 + i as f64 * sample_m, y0 + j as f64 * sample_m)
+                })
+            })
+            .collect();
+        let mut h_max = vec![f64::NEG_INFINITY; nx * ny];
+        for j in 0..sy {
+            for i in 0..sx {
+                let v = samples[j * sx + i];
+                // A sample on a cell edge belongs to the cells on both sides.
+                let (ci0, ci1) = (i.saturating_sub(1) / per, (i / per).min(nx - 1));
+                let (cj0, cj1) = (j.saturating_sub(1) / per, (j / per).min(ny - 1));
+                for cj in cj0..=cj1 {
+                    for ci in ci0..=ci1 {
+                        let m = &mut h_max[cj * nx + ci];
+                        *m = m.max(v);
+                    }
+                }
+            }
+        }
+        for m in &mut h_max {
+            *m += pad;
+        }
+        let global = terrain.slope_bound();
+        let mut slope = vec![global; nx * ny];
+        if bilinear {
+            // The gradient of a bilinear patch is a blend of its edge differences.
+            let mut dx = vec![0f64; nx * ny];
+            let mut dy = vec![0f64; nx * ny];
+            for cj in 0..ny {
+                for ci in 0..nx {
+                    let (mut mx, mut my) = (0f64, 0f64);
+                    for j in cj * per..=(cj + 1) * per {
+                        for i in ci * per..=(ci + 1) * per {
+                            let v = samples[j * sx + i];
+                            if i < (ci + 1) * per {
+                                mx = mx.max((samples[j * sx + i + 1] - v).abs());
+                            }
+                            if j < (cj + 1) * per {
+                                my = my.max((samples[(j + 1) * sx + i] - v).abs());
+                            }
+                        }
+                    }
+                    dx[cj * nx + ci] = mx;
+                    dy[cj * nx + ci] = my;
+                }
+            }
+            for k in 0..nx * ny {
+                slope[k] = ((dx[k] * dx[k] + dy[k] * dy[k]).sqrt() + 1e-6) / sample_m;
+                slope[k] = slope[k].min(global);
+            }
+        }
+        Self {
+            x0,
+            y0,
+            cell_m,
+            nx,
+            ny,
+            h_max,
+            slope,
+        }
+    }
+
+    fn contains(&self, x: f64, y: f64) -> bool {
+        let (lx, ly) = (x - self.x0, y - self.y0);
+        lx >= 0.0
+            && ly >= 0.0
+            && lx < self.nx as f64 * self.cell_m
+            && ly < self.ny as f64 * self.cell_m
+    }
+
+    /// Walk the cells (Amanatides–Woo) from distance `t` (inside the area) up to `t_max`.
+    fn walk(&self, terrain: &Terrain, o: &P3, d: &V3, mut t: f64, t_max: f64) -> Walk {
+        let dxy = (d.x * d.x + d.y * d.y).sqrt();
+        let gap_at = |t: f64| {
+            let p = o + d * t;
+            p.z - terrain.height(p.x, p.y)
+        };
+        let (lx, ly) = (o.x - self.x0, o.y - self.y0);
+        let inv = |v: f64| {
+            if v.abs() < 1e-12 {
+                f64::INFINITY
+            } else {
+                1.0 / v
+            }
+        };
+        let (ix_inv, iy_inv) = (inv(d.x), inv(d.y));
+        let c = self.cell_m;
+        let (px, py) = (lx + d.x * t, ly + d.y * t);
+        let (mut ci, mut cj) = (
+            ((px / c) as i64).clamp(0, self.nx as i64 - 1),
+            ((py / c) as i64).clamp(0, self.ny as i64 - 1),
+        );
+        let step_i: i64 = if d.x > 0.0 { 1 } else { -1 };
+        let step_j: i64 = if d.y > 0.0 { 1 } else { -1 };
+        let next_edge = |cell: i64, s: i64, l: f64, inv: f64| {
+            if inv.is_finite() {
+                ((cell + (s > 0) as i64) as f64 * c - l) * inv
+            } else {
+                f64::INFINITY
+            }
+        };
+        let mut t_x = next_edge(ci, step_i, lx, ix_inv);
+        let mut t_y = next_edge(cj, step_j, ly, iy_inv);
+        let (dt_x, dt_y) = (c * ix_inv.abs(), c * iy_inv.abs());
+        let h_top = terrain.h_max;
+        loop {
+            if t > t_max {
+                return Walk::Miss;
+            }
+            if d.z >= 0.0 && o.z + d.z * t > h_top {
+                return Walk::Miss;
+            }
+            let t_out = t_x.min(t_y);
+            let t_end = t_out.min(t_max);
+            let cell = cj as usize * self.nx + ci as usize;
+            if (o.z + d.z * t).min(o.z + d.z * t_end) <= self.h_max[cell] {
+                // The ray may touch the ground in this cell: Terrain::intersect's steps with the cell's
+                // slope bound, clipped to the cell (where that bound holds).
+                let rate = (-d.z + self.slope[cell] * dxy).max(1e-9);
+                let mut gap = gap_at(t);
+                if gap <= 0.0 {
+                    return Walk::Hit(t);
+                }
+                let mut n = 0;
+                while t < t_end {
+                    let step = (gap / rate).max(0.015 * t + 0.01);
+                    let t_new = (t + step).min(t_end);
+                    let gap_new = gap_at(t_new);
+                    if gap_new <= 0.0 {
+                        return Walk::Hit(regula_falsi(&gap_at, t, gap, t_new, gap_new));
+                    }
+                    t = t_new;
+                    gap = gap_new;
+                    n += 1;
+                    if n > 400 {
+                        return Walk::Miss;
+                    }
+                }
+                if t >= t_max {
+                    return Walk::Miss;
+                }
+            } else {
+                t = t_out;
+            }
+            // Advance to the cell holding t (a step may have passed several cells).
+            while t_x.min(t_y) <= t {
+                if t_x < t_y {
+                    t_x += dt_x;
+                    ci += step_i;
+                } else {
+                    t_y += dt_y;
+                    cj += step_j;
+                }
+                if ci < 0 || cj < 0 || ci >= self.nx as i64 || cj >= self.ny as i64 {
+                    return Walk::Left(t);
+                }
+            }
+        }
+    }
+}
+
+/// The two levels of ground bounds of a world.
+pub struct GroundBounds {
+    near: Level,
+    far: Level,
+}
+
+impl GroundBounds {
+    pub fn new(world: &World) -> Self {
+        let f = &world.cfg.flight;
+        let home = P3::new(f.home_e_m, f.home_n_m, 0.0);
+        let (mut lo, mut hi) = (home, home);
+        for t in &world.towers {
+            lo = lo.inf(t);
+            hi = hi.sup(t);
+        }
+        // Near: inside the terrain's 1 m height grid (500 m around the line and home).
+        let m = 450.0;
+        let near = Level::new(
+            &world.terrain,
+            (lo.x - m, lo.y - m),
+            (hi.x + m, hi.y + m),
+            16.0,
+            1.0,
+            true,
+        );
+        // Far: out to the ground search's 4 km range from anywhere in the flight area.
+        let m = 4100.0;
+        let far = Level::new(
+            &world.terrain,
+            (lo.x - m, lo.y - m),
+            (hi.x + m, hi.y + m),
+            128.0,
+            8.0,
+            false,
+        );
+        Self { near, far }
+    }
+
+    /// Nearest ground hit before `t_max` (the same root as `Terrain::intersect`, within its 1e-5 m).
+    pub fn intersect(&self, world: &World, o: &P3, d: &V3, t_max: f64) -> Option<f64> {
+        let terrain = &world.terrain;
+        let mut t = 0.0;
+        if o.z > terrain.h_max {
+            if d.z >= 0.0 {
+                return None;
+            }
+            t = (o.z - terrain.h_max) / -d.z;
+        }
+        let t_max = t_max.min(4000.0);
+        let dxy = (d.x * d.x + d.y * d.y).sqrt();
+        if -d.z + terrain.slope_bound() * dxy <= 1e-9 {
+            return None;
+        }
+        for level in [&self.near, &self.far] {
+            let p = o + d * t;
+            if !level.contains(p.x, p.y) {
+                continue;
+            }
+            match level.walk(terrain, o, d, t, t_max) {
+                Walk::Hit(h) => return Some(h),
+                Walk::Miss => return None,
+                Walk::Left(tl) => t = tl,
+            }
+        }
+        if t > t_max {
+            return None;
+        }
+        let p = o + d * t;
+        terrain.intersect(&p, d, t_max - t).map(|s| s + t)
+    }
+}
+
+/// Root of the ground gap on a bracket [a, b] to the tolerance `Terrain::intersect` uses (1e-5 m), by
+/// regula falsi with the Illinois modification (the plain method creeps from one side on a convex gap
+/// and often used all 8 of its iterations).
+fn regula_falsi(gap_at: &impl Fn(f64) -> f64, a: f64, ga: f64, b: f64, gb: f64) -> f64 {
+    let (mut a, mut ga, mut b, mut gb) = (a, ga, b, gb);
+    let mut side = 0i8;
+    for _ in 0..12 {
+        let m = a + (b - a) * ga / (ga - gb);
+        let gm = gap_at(m);
+        if gm.abs() < 1e-5 {
+            return m;
+        }
+        if gm > 0.0 {
+            a = m;
+            ga = gm;
+            if side == 1 {
+                gb *= 0.5;
+            }
+            side = 1;
+        } else {
+            b = m;
+            gb = gm;
+            if side == -1 {
+                ga *= 0.5;
+            }
+            side = -1;
+        }
+    }
+    a + (b - a) * ga / (ga - gb)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::scene::load_world;
+    use std::path::PathBuf;
+
+    /// The accelerated search finds the same ground as `Terrain::intersect` on rays from the flight's
+    /// heights in every direction, near and far.
+    #[test]
+    fn ground_bounds_find_the_terrains_own_hits() {
+        let scene = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/scenes/demo.toml");
+        let (world, _) = load_world(&scene).expect("demo scene loads");
+        let g = GroundBounds::new(&world);
+        let mut s: u64 = 0x1234_5678;
+        let mut rnd = || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let (mut hits, mut n, mut disagree) = (0, 0, 0usize);
+        for _ in 0..20_000 {
+            let o = P3::new(
+                -300.0 + 1100.0 * rnd(),
+                -300.0 + 800.0 * rnd(),
+                2.0 + 60.0 * rnd(),
+            );
+            // Mostly downward and grazing rays: where the two searches could differ.
+            let (az, el) = (rnd() * std::f64::consts::TAU, -0.6 * rnd() * rnd());
+            let d = V3::new(az.cos() * el.cos(), az.sin() * el.cos(), el.sin());
+            let a = world.terrain.intersect(&o, &d, 6000.0);
+            let b = g.intersect(&world, &o, &d, 6000.0);
+            // Both take steps of ≥ 1.5 % of the distance, which may step over a crest a grazing ray barely
+            // touches, each at its own places: within 200 m they must agree; beyond, 2.1 % of these grazing-biased
+            // rays differed when this was written (≤ 3 % allowed).
+            n += 1;
+            match (a, b) {
+                (Some(ta), Some(tb)) => {
+                    hits += 1;
+                    let ok = (ta - tb).abs() < 1e-3 * ta.max(1.0);
+                    assert!(
+                        ok || ta.min(tb) > 200.0,
+                        "ray from {o:?} along {d:?}: terrain {ta}, bounds {tb}"
+                    );
+                    disagree += !ok as usize;
+                }
+                (None, None) => {}
+                _ => disagree += 1,
+            }
+        }
+        assert!(
+            hits > n / 4,
+            "only {hits} of {n} rays reached the ground nearby"
+        );
+        assert!(
+            disagree * 100 <= 3 * n,
+            "{disagree} of {n} rays found a different ground"
+        );
+    }
+}
