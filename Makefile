@@ -9,14 +9,14 @@ APT_PACKAGES := pkg-config libopencv-dev clang libclang-dev opencv-doc socat \
   poppler-utils chromium fonts-dejavu-core \
   xvfb libgl1-mesa-dri libegl1 libegl-mesa0 libgl1 libxkbcommon-x11-0 imagemagick x11-utils \
   gstreamer1.0-tools gstreamer1.0-plugins-base gstreamer1.0-plugins-good gstreamer1.0-plugins-bad \
-  gstreamer1.0-plugins-ugly gstreamer1.0-libav
+  gstreamer1.0-plugins-ugly gstreamer1.0-libav xdotool
 VENV := .venv
 PY := $(VENV)/bin/python
 PY_PACKAGES := pymavlink==2.4.49 pyserial==3.5
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 CARGO ?= cargo
 
-.PHONY: demo test setup apt venv build clean-demo
+.PHONY: demo test setup apt venv ort build clean-demo
 
 demo: setup build
 	./target/release/linescout demo
@@ -26,7 +26,15 @@ test: setup
 	$(CARGO) clippy --release --all-targets -- -D warnings
 	$(CARGO) fmt --check
 
-setup: apt venv
+setup: apt venv ort
+
+# ONNX Runtime for the tree detector (ort load-dynamic): the PyPI wheel's shared library, no download at
+# build or run time. Override the path with LINESCOUT_ORT_LIB or --ort-lib.
+ORT_DIR := .ort
+ORT_LIB := $(ORT_DIR)/onnxruntime/capi/libonnxruntime.so.1.31.1
+ort: $(ORT_LIB)
+$(ORT_LIB):
+	python3 -m pip install -q --disable-pip-version-check --no-deps --target $(ORT_DIR) onnxruntime==1.31.1
 
 # Install only the Debian packages that are missing.
 apt:
