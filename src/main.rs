@@ -17,9 +17,9 @@ mod cmd_lines;
 mod cmd_pipe;
 mod cmd_sim;
 mod cmd_telemetry;
+mod cmd_trees;
 mod cmd_vegetation;
 mod cmd_watch;
-mod cmd_trees;
 
 #[derive(Parser)]
 #[command(

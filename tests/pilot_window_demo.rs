@@ -588,7 +588,9 @@ fn demo_runs_headless_with_telemetry_over_udp() {
                     (f.alt_m - al).abs(),
                 )
             })
-            .min_by(|a, b| a.0.total_cmp(&b.0))
+            // Nearest in 3-D: the top and bottom arms' strings stand one above the other (same plan
+            // position, 10 m apart), so the nearest in plan alone can be the wrong string.
+            .min_by(|a, b| a.0.hypot(a.1).total_cmp(&b.0.hypot(b.1)))
             .unwrap();
         eprintln!(
             "{}: σh {:.2} m; {dh:.2} m horizontally, {dv:.2} m vertically from the nearest true string",

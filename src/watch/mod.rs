@@ -299,6 +299,9 @@ impl Watcher {
             autopilot: None,
             rig_file: Some(cfg.camera.rig.display().to_string()),
             line: None,
+            tlog: None,
+            line_file: None,
+            weather: None,
         };
         let (journal, _) = Journal::open(&cfg.output.dir, info)?;
         let delivery = (!cfg.alarm.url.is_empty()).then(|| Delivery {
