@@ -33,8 +33,8 @@ setup: apt venv ort
 ORT_DIR := .ort
 ORT_LIB := $(ORT_DIR)/onnxruntime/capi/libonnxruntime.so.1.31.1
 ort: $(ORT_LIB)
-$(ORT_LIB):
-	python3 -m pip install -q --disable-pip-version-check --no-deps --target $(ORT_DIR) onnxruntime==1.31.1
+$(ORT_LIB): $(VENV)/.ok
+	$(PY) -m pip install -q --disable-pip-version-check --no-deps --target $(ORT_DIR) onnxruntime==1.31.1
 
 # Install only the Debian packages that are missing.
 apt:
