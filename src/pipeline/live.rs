@@ -6,7 +6,7 @@
 //! Owns only the adaptation; MAVLink parsing, time sync and pose interpolation stay in `telemetry`.
 
 use super::telemetry::{TelemetrySource, TelemetryStrip};
-use crate::geo::{GimbalAttitude, UavPose};
+use crate::geo::UavPose;
 use crate::telemetry::node::NodeReport;
 use crate::telemetry::{host_now_us, Node, PoseError, Store};
 use mavlink::dialects::ardupilotmega::MavMessage;
@@ -160,19 +160,7 @@ pub fn strip_from_store(s: &Store, t_us: u64, pose: &Result<UavPose, PoseError>)
         st.battery_pct = Some(b.battery_remaining);
     }
     st.link_loss = s.health.loss_ratio();
-    match pose {
-        Ok(p) => {
-            let (_, _, yaw) = p.ned_from_body.euler_angles();
-            st.heading_deg = Some(yaw.to_degrees().rem_euclid(360.0));
-            st.gimbal_pitch_deg = match p.gimbal {
-                GimbalAttitude::Fixed => None,
-                GimbalAttitude::YawInVehicleFrame(q)
-                | GimbalAttitude::YawInEarthFrame(q)
-                | GimbalAttitude::BodyFrame(q) => Some(q.euler_angles().1.to_degrees()),
-            };
-        }
-        Err(e) => st.pose_error = Some(e.to_string()),
-    }
+    st.set_pose(pose);
     st
 }
 

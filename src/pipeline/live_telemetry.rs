@@ -5,7 +5,7 @@
 //! (autopilots without EXTENDED_SYS_STATE); the instant is the snapshot's host time when it was seen.
 
 use super::telemetry::{TelemetrySource, TelemetryStrip};
-use crate::geo::{GimbalAttitude, UavPose};
+use crate::geo::UavPose;
 use crate::telemetry::{Node, PoseError};
 use mavlink::dialects::ardupilotmega::MavMessage;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -106,19 +106,7 @@ impl TelemetrySource for LiveTelemetry {
             s.battery_pct = Some(pct);
         }
         s.link_loss = loss;
-        match pose {
-            Ok(p) => {
-                let (_, _, yaw) = p.ned_from_body.euler_angles();
-                s.heading_deg = Some(yaw.to_degrees().rem_euclid(360.0));
-                s.gimbal_pitch_deg = match p.gimbal {
-                    GimbalAttitude::Fixed => None,
-                    GimbalAttitude::YawInVehicleFrame(q)
-                    | GimbalAttitude::YawInEarthFrame(q)
-                    | GimbalAttitude::BodyFrame(q) => Some(q.euler_angles().1.to_degrees()),
-                };
-            }
-            Err(e) => s.pose_error = Some(e.to_string()),
-        }
+        s.set_pose(&pose);
         s
     }
 

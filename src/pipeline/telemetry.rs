@@ -35,6 +35,25 @@ pub struct TelemetryStrip {
 }
 
 /// Read-only telemetry for the frame path.
+impl TelemetryStrip {
+    /// Heading and gimbal pitch from the pose at the frame, or why there is none.
+    pub fn set_pose(&mut self, pose: &Result<UavPose, PoseError>) {
+        match pose {
+            Ok(p) => {
+                let (_, _, yaw) = p.ned_from_body.euler_angles();
+                self.heading_deg = Some(yaw.to_degrees().rem_euclid(360.0));
+                self.gimbal_pitch_deg = match p.gimbal {
+                    GimbalAttitude::Fixed => None,
+                    GimbalAttitude::YawInVehicleFrame(q)
+                    | GimbalAttitude::YawInEarthFrame(q)
+                    | GimbalAttitude::BodyFrame(q) => Some(q.euler_angles().1.to_degrees()),
+                };
+            }
+            Err(e) => self.pose_error = Some(e.to_string()),
+        }
+    }
+}
+
 pub trait TelemetrySource: Send + Sync {
     fn pose_at_host_us(&self, t_us: u64) -> Result<UavPose, PoseError>;
     fn strip_at(&self, t_us: u64) -> TelemetryStrip;
@@ -159,19 +178,7 @@ impl TelemetrySource for ReplayTelemetry {
         if let Some(&(_, l)) = at_or_before(&self.loss, t_us, |b| b.0) {
             s.link_loss = l;
         }
-        match self.store.pose_at_host_us(t_us, 0.0) {
-            Ok(p) => {
-                let (_, _, yaw) = p.ned_from_body.euler_angles();
-                s.heading_deg = Some(yaw.to_degrees().rem_euclid(360.0));
-                s.gimbal_pitch_deg = match p.gimbal {
-                    GimbalAttitude::Fixed => None,
-                    GimbalAttitude::YawInVehicleFrame(q)
-                    | GimbalAttitude::YawInEarthFrame(q)
-                    | GimbalAttitude::BodyFrame(q) => Some(q.euler_angles().1.to_degrees()),
-                };
-            }
-            Err(e) => s.pose_error = Some(e.to_string()),
-        }
+        s.set_pose(&self.store.pose_at_host_us(t_us, 0.0));
         s
     }
 
