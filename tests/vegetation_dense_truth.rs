@@ -1,0 +1,91 @@
+//! The dense ground disparities (`vegetation::dense::dense_disparity`, SGBM) on rendered views of the
+//! veg-corridor flight's far ground, against the renderer's true disparity: what the terrain estimate
+//! under the spans is built from (docs/vegetation.md, "Ground under the spans: the limit").
+
+use linescout::sim::render::{render, trace};
+use linescout::sim::scene::OBJ_TERRAIN;
+use linescout::sim::Simulation;
+use linescout::stereo::StereoRig;
+use linescout::vegetation::dense::dense_disparity;
+use nalgebra::Point3;
+use opencv::core::Mat;
+use opencv::imgproc;
+use opencv::prelude::*;
+use std::path::PathBuf;
+
+fn gray(bgr: &[u8], w: i32, h: i32) -> Mat {
+    let m = Mat::new_rows_cols_with_data(h, w * 3, bgr).unwrap();
+    let m = m.reshape(3, h).unwrap();
+    let mut g = Mat::default();
+    imgproc::cvt_color_def(&m, &mut g, imgproc::COLOR_BGR2GRAY).unwrap();
+    g
+}
+
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    sorted[((sorted.len() as f64 * q) as usize).min(sorted.len() - 1)]
+}
+
+/// Two views at the recording's scale (0.4): t = 24 s (outbound, 25.7 m up, the ground 70–400 m
+/// ahead at grazing angles) and t = 66 s (return, 42.8 m up). SGBM's errors on terrain pixels of the
+/// lower image half (ground at 40–160 m, 4.5–18 px of disparity): median within 0.05 px, half of them
+/// within ±0.25 px, but a tail of mismatches that makes each view's mean disparity off by up to
+/// ~0.1 px, which at 100 m and 7 px is 1.5 m of range and ±0.5 m of ground height per frame.
+#[test]
+fn sgbm_far_ground_disparities_against_the_renderer() {
+    let scene = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/scenes/veg_corridor.toml");
+    let scale = 0.4;
+    let sim = Simulation::load(&scene, scale, None).expect("scene loads");
+    let rig = StereoRig::load(&sim.rig_path)
+        .unwrap()
+        .scaled(scale)
+        .unwrap();
+    let fb = rig.focal_px() * rig.baseline_m();
+    for (t, frame) in [(24.0, 24u64), (66.0, 66)] {
+        let (ls, rs) = sim.shots(t, frame);
+        let (l, r) = (render(&sim.world, &ls), render(&sim.world, &rs));
+        let (w, h) = (l.width as i32, l.height as i32);
+        let (lg, rg) = (gray(&l.bgr, w, h), gray(&r.bgr, w, h));
+        let crop = dense_disparity(
+            &lg,
+            &rg,
+            [40, h / 2, w - 40, h - 10],
+            fb / 160.0,
+            fb / 40.0,
+            true,
+        )
+        .unwrap()
+        .expect("a crop");
+        let mut err = Vec::new();
+        for (x, y, d) in crop.pixels().filter(|(x, y, _)| x % 3 == 0 && y % 3 == 0) {
+            let ray = ls.ray(x as f64, y as f64, 0.5);
+            let (t_hit, id, _, mat) = trace(&sim.world, &ray);
+            if mat.is_none() || id != OBJ_TERRAIN {
+                continue;
+            }
+            let p = ray.origin + ray.dir * t_hit;
+            let p_left = Point3::from(ls.world_from_cam[0].transpose() * (p - ls.centre[0]));
+            let Some(pr) = rig.project_right(&p_left) else {
+                continue;
+            };
+            err.push(d - (x as f64 - pr.x));
+        }
+        err.sort_by(f64::total_cmp);
+        let n = err.len();
+        let mean = err.iter().sum::<f64>() / n as f64;
+        let (q25, med, q75) = (
+            quantile(&err, 0.25),
+            quantile(&err, 0.5),
+            quantile(&err, 0.75),
+        );
+        let within = err.iter().filter(|e| e.abs() <= 0.5).count() as f64 / n as f64;
+        eprintln!(
+            "t = {t} s: {n} terrain pixels, SGBM error median {med:+.3} px, quartiles {q25:+.3} / \
+             {q75:+.3}, mean {mean:+.3}, within ±0.5 px {:.0} %",
+            100.0 * within
+        );
+        assert!(n > 5000, "t = {t}: {n} terrain pixels");
+        assert!(med.abs() < 0.25, "t = {t}: median error {med} px");
+        assert!(q75 - q25 < 0.7, "t = {t}: quartiles {q25} / {q75} px");
+        assert!(within > 0.6, "t = {t}: {within} within ±0.5 px");
+    }
+}
