@@ -161,21 +161,51 @@ impl SpanCurve {
 
     /// Smallest 3-D distance from `p` to the curve where it is trusted ([`Self::trusted_range`]), and the
     /// curve point where it is reached; infinite without a trusted stretch.
+    ///
+    /// The squared distance along a sagging parabola is convex in `s` for any point less than
+    /// (1 + slope²) / (2a) (a kilometre) above it, so a coarse pass (≤ 2.5 m steps) brackets the minimum
+    /// and a golden-section search inside the bracket finds it to a millimetre: about 120 curve points
+    /// instead of one every 0.1 m (this was 43 % of the vegetation stage's CPU on the full corridor
+    /// flight, a few thousand crown points against every curve).
     pub fn distance_to(&self, p: &Point3<f64>, extend_m: f64) -> (f64, Point3<f64>) {
-        let mut best = (f64::INFINITY, Point3::origin());
         let Some((s0, s1)) = self.trusted_range(extend_m) else {
-            return best;
+            return (f64::INFINITY, Point3::origin());
         };
-        let n = (((s1 - s0) / 0.1).ceil() as usize).clamp(2, 200_000);
+        let d2 = |s: f64| (self.point_at(s) - p).norm_squared();
+        let n = (((s1 - s0) / 2.5).ceil() as usize).clamp(2, 4000);
+        let step = (s1 - s0) / n as f64;
+        let (mut k_best, mut f_best) = (0usize, f64::INFINITY);
         for k in 0..=n {
-            let s = s0 + (s1 - s0) * k as f64 / n as f64;
-            let q = self.point_at(s);
-            let d = (q - p).norm();
-            if d < best.0 {
-                best = (d, q);
+            let f = d2(s0 + step * k as f64);
+            if f < f_best {
+                (k_best, f_best) = (k, f);
             }
         }
-        best
+        let (mut lo, mut hi) = (
+            s0 + step * k_best.saturating_sub(1) as f64,
+            (s0 + step * (k_best + 1) as f64).min(s1),
+        );
+        const INV_PHI: f64 = 0.618_033_988_749_894_9;
+        let (mut a, mut b) = (hi - INV_PHI * (hi - lo), lo + INV_PHI * (hi - lo));
+        let (mut fa, mut fb) = (d2(a), d2(b));
+        while hi - lo > 1e-3 {
+            if fa < fb {
+                (hi, b, fb) = (b, a, fa);
+                a = hi - INV_PHI * (hi - lo);
+                fa = d2(a);
+            } else {
+                (lo, a, fa) = (a, b, fb);
+                b = lo + INV_PHI * (hi - lo);
+                fb = d2(b);
+            }
+        }
+        // The bracket's ends are candidates too (the minimum at the trusted range's end).
+        let s = [0.5 * (lo + hi), s0 + step * k_best as f64]
+            .into_iter()
+            .min_by(|x, y| d2(*x).total_cmp(&d2(*y)))
+            .unwrap_or(lo);
+        let q = self.point_at(s);
+        ((q - p).norm(), q)
     }
 }
 
@@ -988,6 +1018,49 @@ mod tests {
         // Inside the observed stretch the curve is trusted and exact.
         let near = Point3::new(100.0, -10.0, 5e-4 * 400.0 + 10.0);
         assert!(c.distance_to(&near, 10.0).0 < 0.05);
+    }
+
+    /// The bracketed golden-section search agrees with sampling the curve every millimetre, for points
+    /// below, beside and above a sagging curve and beyond its trusted ends.
+    #[test]
+    fn distance_to_matches_dense_sampling() {
+        let c = SpanCurve {
+            track: 0,
+            dir_en: [0.6, 0.8],
+            lateral_m: -7.4,
+            abc: [4.0 * 7.5 / 300.0f64.powi(2), -0.02, 21.0],
+            s_min: -140.0,
+            s_max: 150.0,
+            points: 100,
+            frames: 5,
+            rms_m: 0.05,
+            lowest_enu: [0.0; 3],
+            lowest_observed: true,
+            lowest_sigma_m: 1.0,
+            lowest_from_tracks: Vec::new(),
+            observed_s: vec![[-120.0, -30.0], [10.0, 140.0]],
+        };
+        let nrm = c.normal_en();
+        for (s, lat, dz) in [
+            (0.0, 0.0, -5.0),
+            (35.0, 3.0, -12.0),
+            (-80.0, -6.0, 2.0),
+            (100.0, 20.0, 15.0),
+            (-200.0, 1.0, 0.0),
+            (190.0, -4.0, -3.0),
+            (145.0, 0.0, -0.5),
+        ] {
+            let on = c.point_at(s);
+            let p = Point3::new(on.x + lat * nrm[0], on.y + lat * nrm[1], on.z + dz);
+            let (s0, s1) = c.trusted_range(10.0).unwrap();
+            let n = ((s1 - s0) / 0.001) as usize;
+            let dense = (0..=n)
+                .map(|k| (c.point_at(s0 + (s1 - s0) * k as f64 / n as f64) - p).norm())
+                .fold(f64::INFINITY, f64::min);
+            let (d, q) = c.distance_to(&p, 10.0);
+            assert!((d - dense).abs() < 1e-3, "at s {s}: {d} vs {dense}");
+            assert!(((q - p).norm() - d).abs() < 1e-9);
+        }
     }
 
     /// One phase of a span along east at lateral offset −7.4 m (the seed-7 veg flight's near side,
