@@ -162,15 +162,40 @@ impl SpanCurve {
     /// Smallest 3-D distance from `p` to the curve where it is trusted ([`Self::trusted_range`]), and the
     /// curve point where it is reached; infinite without a trusted stretch.
     ///
-    /// The squared distance along a sagging parabola is convex in `s` for any point less than
-    /// (1 + slope²) / (2a) (a kilometre) above it, so a coarse pass (≤ 2.5 m steps) brackets the minimum
-    /// and a golden-section search inside the bracket finds it to a millimetre: about 120 curve points
-    /// instead of one every 0.1 m (this was 43 % of the vegetation stage's CPU on the full corridor
-    /// flight, a few thousand crown points against every curve).
+    /// The squared distance f(s) to a sagging parabola is convex in `s` for any point less than
+    /// (1 + slope²) / (2a) (a kilometre) above it: Newton's method on f′ from the point's own `s`, kept
+    /// inside the trusted range, converges in a few steps. Where it does not (f″ ≤ 0, no convergence), a
+    /// coarse pass (≤ 2.5 m steps) brackets the minimum and a golden-section search refines it. This
+    /// was a scan every 0.1 m (≈ 3000 curve points) and 43 % of the vegetation stage's CPU on the full
+    /// corridor flight: a few thousand crown points against every curve each frame.
     pub fn distance_to(&self, p: &Point3<f64>, extend_m: f64) -> (f64, Point3<f64>) {
         let Some((s0, s1)) = self.trusted_range(extend_m) else {
             return (f64::INFINITY, Point3::origin());
         };
+        let (s_p, _) = self.coords_of(p);
+        let [a, b, c] = self.abc;
+        let mut s = s_p.clamp(s0, s1);
+        for _ in 0..30 {
+            let dz = a * s * s + b * s + c - p.z;
+            let slope = 2.0 * a * s + b;
+            // f′/2 and f″/2.
+            let (g, h) = (s - s_p + dz * slope, 1.0 + slope * slope + 2.0 * a * dz);
+            if h <= 0.0 {
+                break;
+            }
+            let next = (s - g / h).clamp(s0, s1);
+            if (next - s).abs() < 1e-7 {
+                let q = self.point_at(next);
+                return ((q - p).norm(), q);
+            }
+            s = next;
+        }
+        self.distance_bracketed(p, s0, s1)
+    }
+
+    /// [`Self::distance_to`]'s fallback: the best of ≤ 2.5-m steps over `[s0, s1]`, refined by golden
+    /// section between its neighbours.
+    fn distance_bracketed(&self, p: &Point3<f64>, s0: f64, s1: f64) -> (f64, Point3<f64>) {
         let d2 = |s: f64| (self.point_at(s) - p).norm_squared();
         let n = (((s1 - s0) / 2.5).ceil() as usize).clamp(2, 4000);
         let step = (s1 - s0) / n as f64;
@@ -1020,8 +1045,8 @@ mod tests {
         assert!(c.distance_to(&near, 10.0).0 < 0.05);
     }
 
-    /// The bracketed golden-section search agrees with sampling the curve every millimetre, for points
-    /// below, beside and above a sagging curve and beyond its trusted ends.
+    /// Newton's closest point and the bracketed golden-section fallback agree with sampling the curve
+    /// every millimetre, for points below, beside and above a sagging curve and beyond its trusted ends.
     #[test]
     fn distance_to_matches_dense_sampling() {
         let c = SpanCurve {
@@ -1049,6 +1074,8 @@ mod tests {
             (-200.0, 1.0, 0.0),
             (190.0, -4.0, -3.0),
             (145.0, 0.0, -0.5),
+            // 2 km above the bottom: f is not convex there (Newton gives way to the bracket).
+            (0.0, 0.0, 2000.0),
         ] {
             let on = c.point_at(s);
             let p = Point3::new(on.x + lat * nrm[0], on.y + lat * nrm[1], on.z + dz);
@@ -1060,6 +1087,11 @@ mod tests {
             let (d, q) = c.distance_to(&p, 10.0);
             assert!((d - dense).abs() < 1e-3, "at s {s}: {d} vs {dense}");
             assert!(((q - p).norm() - d).abs() < 1e-9);
+            let (d, _) = c.distance_bracketed(&p, s0, s1);
+            assert!(
+                (d - dense).abs() < 1e-3,
+                "bracketed at s {s}: {d} vs {dense}"
+            );
         }
     }
 
