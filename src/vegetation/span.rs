@@ -897,7 +897,6 @@ mod tests {
         assert!(vertex_sigma_m(&[(0.0, 1.0), (1.0, 1.0)], [0.0, 0.0, 1.0], 0.1).is_infinite());
     }
 
-    /// A sagging conductor along east at 10 m lateral offset: z = 5e-4 (s − 120)² + 10.
     /// Three phases of one span: two seen on both sides of their bottom, one only over a short stretch
     /// near it with a slight slope error (its free vertex metres off); the short one's lowest point is
     /// pinned by its siblings'. A wire of another sag beside them is left alone.
@@ -950,6 +949,7 @@ mod tests {
             assert!((c.lowest_enu[0] - 120.0).abs() < 0.3, "{c:?}");
         }
     }
+
     /// Errors shared by all points of one view (a per-view slope error) make the least-squares σ of the
     /// vertex far too small; the frame jackknife sees them. Without them both agree.
     #[test]
@@ -991,6 +991,8 @@ mod tests {
             0.0
         );
     }
+
+    /// A sagging conductor along east at 10 m lateral offset: z = 5e-4 (s − 120)² + 10.
     fn wire(s0: f64, s1: f64, step: f64) -> Vec<Point3<f64>> {
         let mut v = Vec::new();
         let mut s = s0;
