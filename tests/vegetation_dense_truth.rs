@@ -2,7 +2,7 @@
 //! veg-corridor flight's far ground, against the renderer's true disparity: what the terrain estimate
 //! under the spans is built from (docs/vegetation.md, "Ground under the spans: the limit").
 
-use linescout::sim::render::{render, trace};
+use linescout::sim::render::{render, trace, Rendered};
 use linescout::sim::scene::OBJ_TERRAIN;
 use linescout::sim::Simulation;
 use linescout::stereo::StereoRig;
@@ -10,14 +10,11 @@ use linescout::vegetation::dense::dense_disparity;
 use nalgebra::Point3;
 use opencv::core::Mat;
 use opencv::imgproc;
-use opencv::prelude::*;
 use std::path::PathBuf;
 
-fn gray(bgr: &[u8], w: i32, h: i32) -> Mat {
-    let m = Mat::new_rows_cols_with_data(h, w * 3, bgr).unwrap();
-    let m = m.reshape(3, h).unwrap();
+fn gray(img: &Rendered) -> Mat {
     let mut g = Mat::default();
-    imgproc::cvt_color_def(&m, &mut g, imgproc::COLOR_BGR2GRAY).unwrap();
+    imgproc::cvt_color_def(&img.to_bgr_mat().unwrap(), &mut g, imgproc::COLOR_BGR2GRAY).unwrap();
     g
 }
 
@@ -44,7 +41,7 @@ fn sgbm_far_ground_disparities_against_the_renderer() {
         let (ls, rs) = sim.shots(t, frame);
         let (l, r) = (render(&sim.world, &ls), render(&sim.world, &rs));
         let (w, h) = (l.width as i32, l.height as i32);
-        let (lg, rg) = (gray(&l.bgr, w, h), gray(&r.bgr, w, h));
+        let (lg, rg) = (gray(&l), gray(&r));
         let crop = dense_disparity(
             &lg,
             &rg,

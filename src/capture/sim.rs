@@ -12,7 +12,6 @@
 use super::{Next, Pace, StereoSource};
 use crate::sim::Simulation;
 use opencv::core::Mat;
-use opencv::prelude::*;
 use serde::Serialize;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -183,12 +182,7 @@ impl SimSource {
             .wrapping_mul(1_000_003)
             .wrapping_add(index);
         let (l, r, _) = self.sim.render_pair(t_s, frame_seed);
-        let to_mat = |img: &crate::sim::render::Rendered| -> Result<Mat, opencv::Error> {
-            Mat::from_slice(&img.bgr)?
-                .reshape(3, img.height as i32)?
-                .try_clone()
-        };
-        Ok((to_mat(&l)?, to_mat(&r)?))
+        Ok((l.to_bgr_mat()?, r.to_bgr_mat()?))
     }
 }
 

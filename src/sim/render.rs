@@ -130,6 +130,17 @@ pub struct Rendered {
     pub phase_cpu_s: [f64; 5],
 }
 
+impl Rendered {
+    /// The image as an owned 8-bit 3-channel BGR `Mat` (what the capture and the vegetation tests feed
+    /// the detectors).
+    pub fn to_bgr_mat(&self) -> opencv::Result<opencv::core::Mat> {
+        use opencv::prelude::*;
+        opencv::core::Mat::from_slice(&self.bgr)?
+            .reshape(3, self.height as i32)?
+            .try_clone()
+    }
+}
+
 /// Nearest surface along a ray: (distance, object id, normal, material); terrain and sky included.
 pub fn trace(world: &World, ray: &Ray) -> (f64, u32, V3, Option<Material>) {
     trace_with(world, None, ray)
