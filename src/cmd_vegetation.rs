@@ -32,6 +32,10 @@ pub struct EvalClearanceArgs {
     /// share of the errors).
     #[arg(long)]
     true_poses: bool,
+    /// Keep SGBM's disparities on the ground under the spans instead of the fitted disparity planes
+    /// (for comparison; docs/vegetation.md).
+    #[arg(long)]
+    no_plane_refine: bool,
     /// The flight's scene file, if the manifest's path does not resolve from here.
     #[arg(long)]
     scene: Option<PathBuf>,
@@ -93,6 +97,7 @@ pub fn eval_clearance(a: EvalClearanceArgs) -> Result<()> {
         tower_exclusion: !a.no_tower_exclusion,
         min_sightings_alarm: a.min_sightings,
         true_poses: a.true_poses,
+        plane_refine: !a.no_plane_refine,
         scene: a.scene.clone(),
         max_range_m: a.max_range_m,
         features: parse_features(&a.features)?,

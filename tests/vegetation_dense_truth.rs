@@ -1,12 +1,13 @@
-//! The dense ground disparities (`vegetation::dense::dense_disparity`, SGBM) on rendered views of the
-//! veg-corridor flight's far ground, against the renderer's true disparity: what the terrain estimate
-//! under the spans is built from (docs/vegetation.md, "Ground under the spans: the limit").
+//! The dense ground disparities (`vegetation::dense::dense_disparity`, SGBM, and the same after
+//! `refine_ground_planes`) on rendered views of the veg-corridor flight's far ground, against the
+//! renderer's true disparity: what the terrain estimate under the spans is built from
+//! (docs/vegetation.md, "Ground under the spans").
 
 use linescout::sim::render::{render, trace, Rendered};
 use linescout::sim::scene::OBJ_TERRAIN;
 use linescout::sim::Simulation;
 use linescout::stereo::StereoRig;
-use linescout::vegetation::dense::dense_disparity;
+use linescout::vegetation::dense::{dense_disparity, refine_ground_planes, DenseCrop};
 use nalgebra::Point3;
 use opencv::core::Mat;
 use opencv::imgproc;
@@ -24,9 +25,10 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
 
 /// Two views at the recording's scale (0.4): t = 24 s (outbound, 25.7 m up, the ground 70–400 m
 /// ahead at grazing angles) and t = 66 s (return, 42.8 m up). SGBM's errors on terrain pixels of the
-/// lower image half (ground at 40–160 m, 4.5–18 px of disparity): median within 0.05 px, half of them
-/// within ±0.25 px, but a tail of mismatches that makes each view's mean disparity off by up to
-/// ~0.1 px, which at 100 m and 7 px is 1.5 m of range and ±0.5 m of ground height per frame.
+/// lower image half (ground at 40–160 m, 4.5–18 px of disparity): median −0.14 px in the outbound
+/// view (−0.01 on the return), quartiles ±0.2–0.4 px; at 100 m and 7 px, 0.1 px is 1.5 m of range
+/// and ≈ 0.5 m of ground height. After the per-tile plane fit: median −0.001 / +0.007 px, quartiles
+/// ±0.13–0.17 px, 92–95 % within ±0.5 px (when written).
 #[test]
 fn sgbm_far_ground_disparities_against_the_renderer() {
     let scene = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/scenes/veg_corridor.toml");
@@ -52,29 +54,29 @@ fn sgbm_far_ground_disparities_against_the_renderer() {
         )
         .unwrap()
         .expect("a crop");
-        let mut err = Vec::new();
-        for (x, y, d) in crop.pixels().filter(|(x, y, _)| x % 3 == 0 && y % 3 == 0) {
-            let ray = ls.ray(x as f64, y as f64, 0.5);
-            let (t_hit, id, _, mat) = trace(&sim.world, &ray);
-            if mat.is_none() || id != OBJ_TERRAIN {
-                continue;
+        let errors = |crop: &DenseCrop| {
+            let mut err = Vec::new();
+            for (x, y, d) in crop.pixels().filter(|(x, y, _)| x % 3 == 0 && y % 3 == 0) {
+                let ray = ls.ray(x as f64, y as f64, 0.5);
+                let (t_hit, id, _, mat) = trace(&sim.world, &ray);
+                if mat.is_none() || id != OBJ_TERRAIN {
+                    continue;
+                }
+                let p = ray.origin + ray.dir * t_hit;
+                let p_left = Point3::from(ls.world_from_cam[0].transpose() * (p - ls.centre[0]));
+                let Some(pr) = rig.project_right(&p_left) else {
+                    continue;
+                };
+                err.push(d - (x as f64 - pr.x));
             }
-            let p = ray.origin + ray.dir * t_hit;
-            let p_left = Point3::from(ls.world_from_cam[0].transpose() * (p - ls.centre[0]));
-            let Some(pr) = rig.project_right(&p_left) else {
-                continue;
-            };
-            err.push(d - (x as f64 - pr.x));
-        }
-        err.sort_by(f64::total_cmp);
-        let n = err.len();
-        let mean = err.iter().sum::<f64>() / n as f64;
-        let (q25, med, q75) = (
-            quantile(&err, 0.25),
-            quantile(&err, 0.5),
-            quantile(&err, 0.75),
-        );
-        let within = err.iter().filter(|e| e.abs() <= 0.5).count() as f64 / n as f64;
+            err.sort_by(f64::total_cmp);
+            let n = err.len();
+            let mean = err.iter().sum::<f64>() / n as f64;
+            let q = [0.25, 0.5, 0.75].map(|q| quantile(&err, q));
+            let within = err.iter().filter(|e| e.abs() <= 0.5).count() as f64 / n as f64;
+            (n, q, mean, within)
+        };
+        let (n, [q25, med, q75], mean, within) = errors(&crop);
         eprintln!(
             "t = {t} s: {n} terrain pixels, SGBM error median {med:+.3} px, quartiles {q25:+.3} / \
              {q75:+.3}, mean {mean:+.3}, within ±0.5 px {:.0} %",
@@ -84,5 +86,24 @@ fn sgbm_far_ground_disparities_against_the_renderer() {
         assert!(med.abs() < 0.25, "t = {t}: median error {med} px");
         assert!(q75 - q25 < 0.7, "t = {t}: quartiles {q25} / {q75} px");
         assert!(within > 0.6, "t = {t}: {within} within ±0.5 px");
+
+        // The same crop after the per-tile plane fit that the span ground uses.
+        let mut refined = crop.clone();
+        let st = refine_ground_planes(&lg, &rg, &mut refined, |_, _| false).unwrap();
+        let (n, [q25, med, q75], mean, within) = errors(&refined);
+        eprintln!(
+            "t = {t} s: plane-refined ({} of {} tiles kept): {n} terrain pixels, error median \
+             {med:+.3} px, quartiles {q25:+.3} / {q75:+.3}, mean {mean:+.3}, within ±0.5 px {:.0} %",
+            st.accepted,
+            st.tried,
+            100.0 * within
+        );
+        assert!(n > 5000, "t = {t}: {n} refined terrain pixels");
+        assert!(med.abs() < 0.05, "t = {t}: refined median error {med} px");
+        assert!(
+            q75 - q25 < 0.4,
+            "t = {t}: refined quartiles {q25} / {q75} px"
+        );
+        assert!(within > 0.85, "t = {t}: refined {within} within ±0.5 px");
     }
 }

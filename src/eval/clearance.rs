@@ -73,6 +73,8 @@ pub struct ClearanceOptions {
     /// Feed the stage the recording's true poses instead of the tlog's (a diagnostic: what the
     /// telemetry's noise and timing add to the geometry).
     pub true_poses: bool,
+    /// [`VegetationConfig::ground_plane_refine`] (on by default; off for comparison).
+    pub plane_refine: bool,
 }
 
 impl Default for ClearanceOptions {
@@ -93,6 +95,7 @@ impl Default for ClearanceOptions {
             tower_exclusion: true,
             min_sightings_alarm: None,
             true_poses: false,
+            plane_refine: true,
         }
     }
 }
@@ -186,6 +189,8 @@ pub struct ClearanceEval {
     pub ground: GroundSource,
     /// `telemetry` (the tlog, as in flight) or `true` (`--true-poses`).
     pub poses: String,
+    /// Whether the span ground's disparities were plane-refined (`ClearanceOptions::plane_refine`).
+    pub ground_plane_refine: bool,
     pub frames: usize,
     pub frames_without_pose: usize,
     /// Trees measured (matched to a true tree).
@@ -575,6 +580,7 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
     }
     let mut cfg = VegetationConfig::new(voltage, table);
     cfg.ground_source = opt.ground;
+    cfg.ground_plane_refine = opt.plane_refine;
     cfg.max_range_m = opt.max_range_m;
     cfg.trees.feature_region = opt.features;
     cfg.line_altitude_m = Some(origin.alt_m);
@@ -943,6 +949,7 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
         tree_boxes_oracle: oracle,
         ground: opt.ground,
         poses: if opt.true_poses { "true" } else { "telemetry" }.into(),
+        ground_plane_refine: opt.plane_refine,
         frames: n_frames,
         frames_without_pose: no_pose,
         trees: measured.len(),

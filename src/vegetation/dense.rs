@@ -4,7 +4,8 @@
 //! Owns: the crop geometry (the right crop reaches left by the disparity range), the SGBM parameters, and
 //! two measurements that sparse features cannot make — the crown's silhouette top (the highest row whose
 //! pixels lie at the crown's depth; SIFT finds no keypoint on a conifer's thin tip) and many ground points
-//! around a tree's foot and under a span (a terrain estimate there). Must not touch: which regions are
+//! around a tree's foot and under a span (a terrain estimate there), whose disparities are refined to
+//! per-tile disparity planes fitted to the images (`refine_ground_planes`). Must not touch: which regions are
 //! searched or how the points are used (`mod.rs`, `ground.rs`).
 
 use super::trees::RegionPx;
@@ -12,6 +13,7 @@ use super::VegetationError;
 use opencv::calib3d;
 use opencv::core::{Mat, Rect};
 use opencv::prelude::*;
+use rayon::prelude::*;
 
 /// Disparities of one crop, in full-image pixel coordinates; `NaN` = no valid disparity.
 #[derive(Debug, Clone)]
@@ -123,6 +125,238 @@ pub fn dense_disparity(
     }))
 }
 
+/// How [`refine_ground_planes`] went on one crop.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct PlaneRefineStats {
+    /// Tiles with enough SGBM pixels to try.
+    pub tried: usize,
+    /// Tiles whose plane fit converged and passed the checks (their pixels now carry the plane).
+    pub accepted: usize,
+}
+
+/// Tile size (px) of [`refine_ground_planes`]: a patch of ground small enough to be planar (24 rows at
+/// 100 m are ≈ 3 m of ground along the view) and large enough for ≈ 0.02 px of disparity noise.
+pub const PLANE_TILE_PX: i32 = 24;
+
+/// A refined tile's SGBM disparities within this of its plane are the plane's surface (px).
+const PLANE_AGREE_PX: f64 = 1.0;
+
+/// Replaces SGBM's disparities of ground crops by a disparity plane per tile, fitted to the images
+/// themselves. SGBM matches fronto-parallel windows at whole-pixel steps with parabola sub-pixel
+/// interpolation; on ground seen at grazing angles its disparities are biased by up to 0.15 px (at 100 m
+/// and 7 px of disparity, 2 % of range and 0.5 m of ground height; docs/vegetation.md). A planar surface
+/// has exactly affine disparity d = a + b·(x − x₀) + c·(y − y₀) in a rectified pair, so each tile is
+/// aligned directly: Gauss–Newton on Σ w·(L(x, y) − g·R(x − d, y) − o)² over (a, b, c, gain g, offset o)
+/// (the two cameras' exposures differ), Huber weights w against the odd wire or branch, started at the
+/// tile's median SGBM disparity, both images lightly smoothed (σ 0.7 px). A tile is kept when the fit
+/// converges within 1 px of its start with a standard error of `a` under 0.1 px and 80 % of its SGBM
+/// disparities lie within 1 px of the plane (one surface, not a crown's edge over the ground); those
+/// pixels take the plane's value, the rest of the tile is dropped (not the plane's surface). Tiles that
+/// fail keep SGBM's values (weak texture, a crown, a trunk: the callers' robust fits sort those out, and
+/// dropping them could leave a foot's ground with only crown points). `skip(x, y)`: pixels neither used
+/// nor changed (tree boxes).
+pub fn refine_ground_planes(
+    left_gray: &Mat,
+    right_gray: &Mat,
+    crop: &mut DenseCrop,
+    skip: impl Fn(i32, i32) -> bool + Sync,
+) -> Result<PlaneRefineStats, VegetationError> {
+    let mut stats = PlaneRefineStats::default();
+    let [x0, y0, x1, y1] = crop.region;
+    let cw = x1 - x0;
+    let d_max = crop
+        .disparity_px
+        .iter()
+        .filter(|v| v.is_finite())
+        .fold(0.0f32, |m, v| m.max(*v));
+    let (w, h) = (left_gray.cols(), left_gray.rows());
+    // The buffers: the crop, reaching left by the largest disparity (the right image's matches), with a
+    // margin for the smoothing and the interpolation.
+    let m = 4;
+    let bx0 = (x0 - d_max.ceil() as i32 - 2 - m).max(0);
+    let bx1 = (x1 + m).min(w);
+    let by0 = (y0 - m).max(0);
+    let by1 = (y1 + m).min(h);
+    if bx1 - bx0 < 8 || by1 - by0 < 8 {
+        return Ok(stats);
+    }
+    let roi = Rect::new(bx0, by0, bx1 - bx0, by1 - by0);
+    let smooth = |img: &Mat| -> Result<Vec<f32>, VegetationError> {
+        let mut f = Mat::default();
+        Mat::roi(img, roi)?.convert_to(&mut f, opencv::core::CV_32F, 1.0, 0.0)?;
+        let mut b = Mat::default();
+        opencv::imgproc::gaussian_blur(
+            &f,
+            &mut b,
+            opencv::core::Size::new(0, 0),
+            0.7,
+            0.7,
+            opencv::core::BORDER_REPLICATE,
+        )?;
+        Ok(b.data_typed::<f32>()?.to_vec())
+    };
+    let (lb, rb) = (smooth(left_gray)?, smooth(right_gray)?);
+    let bw = bx1 - bx0;
+    let at = |buf: &[f32], x: i32, y: i32| buf[((y - by0) * bw + (x - bx0)) as usize] as f64;
+    // R and ∂R/∂x at (x, y), x fractional; `None` too near the buffer's edge.
+    let right_at = |x: f64, y: i32| -> Option<(f64, f64)> {
+        let xi = x.floor();
+        if !(xi >= (bx0 + 1) as f64 && xi + 2.0 < bx1 as f64) {
+            return None;
+        }
+        let (xi, fr) = (xi as i32, x - xi);
+        let (a, b) = (at(&rb, xi, y), at(&rb, xi + 1, y));
+        let g0 = 0.5 * (b - at(&rb, xi - 1, y));
+        let g1 = 0.5 * (at(&rb, xi + 2, y) - a);
+        Some((a + (b - a) * fr, g0 + (g1 - g0) * fr))
+    };
+    let t = PLANE_TILE_PX;
+    let tiles: Vec<(i32, i32)> = (y0..y1)
+        .step_by(t as usize)
+        .flat_map(|ty| (x0..x1).step_by(t as usize).map(move |tx| (tx, ty)))
+        .collect();
+    // Tiles are independent: fitted in parallel, written back in order.
+    let disp = &crop.disparity_px;
+    let fits: Vec<TileFit> = tiles
+        .par_iter()
+        .map(|&(tx, ty)| {
+            let (ex, ey) = ((tx + t).min(x1), (ty + t).min(y1));
+            let mut px: Vec<(i32, i32, f64)> = Vec::with_capacity((t * t) as usize);
+            for y in ty..ey {
+                for x in tx..ex {
+                    let d = disp[((y - y0) * cw + (x - x0)) as usize];
+                    if d.is_finite() && !skip(x, y) {
+                        px.push((x, y, d as f64));
+                    }
+                }
+            }
+            let full = ((ex - tx) * (ey - ty)) as usize;
+            if px.len() * 2 < full || px.len() < 128 {
+                return (false, None, px);
+            }
+            let (cx, cy) = (0.5 * (tx + ex) as f64, 0.5 * (ty + ey) as f64);
+            let plane = fit_disparity_plane(&px, cx, cy, |x, y| at(&lb, x, y), right_at)
+                .map(|p| (p, cx, cy))
+                .filter(|(p, cx, cy)| {
+                    // One surface: most of SGBM's disparities agree with the plane. A tile across a
+                    // crown's edge fits one blended plane that SGBM's two layers disagree with.
+                    let near = px
+                        .iter()
+                        .filter(|q| {
+                            let d = p[0] + p[1] * (q.0 as f64 - cx) + p[2] * (q.1 as f64 - cy);
+                            (d - q.2).abs() <= PLANE_AGREE_PX
+                        })
+                        .count();
+                    near * 10 >= px.len() * 8
+                });
+            (true, plane, px)
+        })
+        .collect();
+    for (tried, plane, px) in fits {
+        stats.tried += tried as usize;
+        let Some((p, cx, cy)) = plane else {
+            continue;
+        };
+        stats.accepted += 1;
+        for (x, y, d_sgbm) in px {
+            let d = p[0] + p[1] * (x as f64 - cx) + p[2] * (y as f64 - cy);
+            crop.disparity_px[((y - y0) * cw + (x - x0)) as usize] =
+                if (d - d_sgbm).abs() <= PLANE_AGREE_PX {
+                    d as f32
+                } else {
+                    f32::NAN
+                };
+        }
+    }
+    Ok(stats)
+}
+
+/// One tile of [`refine_ground_planes`]: whether it was tried, its plane (a, b, c about the centre
+/// (cx, cy)) if kept, and its pixels (x, y, SGBM disparity).
+type TileFit = (bool, Option<([f64; 3], f64, f64)>, Vec<(i32, i32, f64)>);
+
+/// The Gauss–Newton fit of [`refine_ground_planes`] on one tile's pixels (x, y, SGBM disparity):
+/// the plane (a, b, c) about (cx, cy), or `None` when it does not converge or fails the checks.
+fn fit_disparity_plane(
+    px: &[(i32, i32, f64)],
+    cx: f64,
+    cy: f64,
+    left: impl Fn(i32, i32) -> f64,
+    right: impl Fn(f64, i32) -> Option<(f64, f64)>,
+) -> Option<[f64; 3]> {
+    use nalgebra::{SMatrix, SVector};
+    let mut ds: Vec<f64> = px.iter().map(|p| p.2).collect();
+    ds.sort_by(f64::total_cmp);
+    let d0 = ds[ds.len() / 2];
+    // Per pixel once: offsets from the tile centre and the left value.
+    let pts: Vec<(i32, f64, f64, f64, f64)> = px
+        .iter()
+        .map(|&(x, y, _)| (y, x as f64, x as f64 - cx, y as f64 - cy, left(x, y)))
+        .collect();
+    // (a, b, c, gain, offset)
+    let mut p = SVector::<f64, 5>::new(d0, 0.0, 0.0, 1.0, 0.0);
+    // Huber threshold (grey levels): well above the sensor noise (≈ 1.5 levels), below a wire's contrast.
+    let k = 6.0;
+    let mut converged = false;
+    let mut last = None;
+    for _ in 0..25 {
+        // The normal equations' upper triangle (15 sums) and gradient, accumulated by hand: this loop
+        // is the refinement's whole cost.
+        let mut h = [0.0f64; 15];
+        let mut gv = SVector::<f64, 5>::zeros();
+        let (mut n, mut ss, mut sw) = (0usize, 0.0, 0.0);
+        for &(y, xf, dx, dy, lv) in &pts {
+            let d = p[0] + p[1] * dx + p[2] * dy;
+            let Some((rv, rg)) = right(xf - d, y) else {
+                continue;
+            };
+            let res = lv - p[3] * rv - p[4];
+            let wgt = if res.abs() <= k { 1.0 } else { k / res.abs() };
+            let gd = p[3] * rg;
+            let j = [gd, gd * dx, gd * dy, -rv, -1.0];
+            let mut m = 0;
+            for r in 0..5 {
+                let wj = wgt * j[r];
+                for jc in &j[r..] {
+                    h[m] += wj * jc;
+                    m += 1;
+                }
+                gv[r] += wj * res;
+            }
+            n += 1;
+            ss += wgt * res * res;
+            sw += wgt;
+        }
+        let mut hm = SMatrix::<f64, 5, 5>::zeros();
+        let mut m = 0;
+        for r in 0..5 {
+            for c in r..5 {
+                hm[(r, c)] = h[m];
+                hm[(c, r)] = h[m];
+                m += 1;
+            }
+        }
+        if n < 64 {
+            return None;
+        }
+        let inv = hm.try_inverse()?;
+        let step = -(inv * gv);
+        p += step;
+        last = Some((inv, ss / sw.max(1.0), n));
+        if !p.iter().all(|v| v.is_finite()) || (p[0] - d0).abs() > 1.0 {
+            return None;
+        }
+        if step[0].abs() < 1e-3 && step[1].abs() < 1e-5 && step[2].abs() < 1e-5 {
+            converged = true;
+            break;
+        }
+    }
+    let (inv, var, n) = last?;
+    // Standard error of `a` from the weighted residual variance (residual dof n − 5).
+    let se_a = (var * n as f64 / (n as f64 - 5.0) * inv[(0, 0)]).sqrt();
+    (converged && se_a < 0.1 && p[3] > 0.5 && p[3] < 2.0).then(|| [p[0], p[1], p[2]])
+}
+
 /// The crown's top row inside `cols = [x0, x1)`: starting at `start_row` (a row on the crown body), go up
 /// while a row (or the one above it: one-row gaps are noise) has at least `min_px` pixels whose disparity
 /// lies in `[d_lo, d_hi]`; stop at `stop_row`. A wire or another object at the crown's depth above the
@@ -178,6 +412,89 @@ pub fn crown_top(
 mod tests {
     use super::*;
     use opencv::core::{Scalar, CV_8U};
+
+    /// A slanted plane seen by a pair with a gain and offset between the cameras: d = 9 + 0.004·x +
+    /// 0.03·y (the vertical slope of ground seen at a grazing angle) on a band-limited random texture.
+    /// The plane-refined disparities are within 0.03 px of the truth at the median (0.005 when
+    /// written; SGBM's own 0.13, 95th percentile 0.26), nearly every tile is kept, and the pixels in
+    /// the skip mask keep SGBM's values.
+    #[test]
+    fn plane_refinement_recovers_a_slanted_plane() {
+        use rand::{Rng, SeedableRng};
+        let (w, h) = (320, 200);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        // Sum of sinusoids, wavelengths 3–24 px: smooth, so the right image can be sampled exactly.
+        let waves: Vec<(f64, f64, f64, f64)> = (0..40)
+            .map(|_| {
+                let wl = rng.gen_range(3.0..24.0);
+                let th = rng.gen_range(0.0..std::f64::consts::PI);
+                let k = 2.0 * std::f64::consts::PI / wl;
+                (
+                    k * th.cos(),
+                    k * th.sin(),
+                    rng.gen_range(0.0..6.3),
+                    rng.gen_range(4.0..12.0),
+                )
+            })
+            .collect();
+        let tex = |x: f64, y: f64| -> f64 {
+            128.0
+                + waves
+                    .iter()
+                    .map(|(kx, ky, ph, amp)| amp * (kx * x + ky * y + ph).sin())
+                    .sum::<f64>()
+        };
+        let (a, b, c) = (9.0, 0.004, 0.03);
+        let d_true = |x: f64, y: f64| a + b * x + c * y;
+        let mut left = Mat::new_rows_cols_with_default(h, w, CV_8U, Scalar::all(0.0)).unwrap();
+        let mut right = left.clone();
+        for y in 0..h {
+            for x in 0..w {
+                let (xf, yf) = (x as f64, y as f64);
+                *left.at_2d_mut::<u8>(y, x).unwrap() = tex(xf, yf).round().clamp(0.0, 255.0) as u8;
+                // Right pixel x' shows the left point x with x − d(x, y) = x'.
+                let xl = (xf + a + c * yf) / (1.0 - b);
+                let v = 0.93 * tex(xl, yf) + 4.0;
+                *right.at_2d_mut::<u8>(y, x).unwrap() = v.round().clamp(0.0, 255.0) as u8;
+            }
+        }
+        let region = [60, 20, 300, 188];
+        let mut crop = dense_disparity(&left, &right, region, 4.0, 20.0, true)
+            .unwrap()
+            .unwrap();
+        let sgbm_err: Vec<f64> = crop
+            .pixels()
+            .map(|(x, y, d)| (d - d_true(x as f64, y as f64)).abs())
+            .collect();
+        let skip = |x: i32, y: i32| (100..130).contains(&x) && (50..70).contains(&y);
+        let sgbm = crop.clone();
+        let st = refine_ground_planes(&left, &right, &mut crop, skip).unwrap();
+        assert!(st.tried >= 60, "{st:?}");
+        assert!(st.accepted * 10 >= st.tried * 9, "{st:?}");
+        let mut err = Vec::new();
+        for (x, y, d) in crop.pixels() {
+            if skip(x, y) {
+                assert_eq!(
+                    Some(d),
+                    sgbm.at(x, y),
+                    "a skipped pixel changed at ({x}, {y})"
+                );
+            } else {
+                err.push((d - d_true(x as f64, y as f64)).abs());
+            }
+        }
+        assert!(
+            err.len() * 10 >= sgbm_err.len() * 8,
+            "{} of {}",
+            err.len(),
+            sgbm_err.len()
+        );
+        err.sort_by(f64::total_cmp);
+        let med = err[err.len() / 2];
+        let p95 = err[err.len() * 95 / 100];
+        assert!(med < 0.03, "median |error| {med} px");
+        assert!(p95 < 0.1, "95th percentile |error| {p95} px");
+    }
 
     /// A random texture pair with a block at disparity 12 in front of a background at disparity 5:
     /// SGBM recovers both, and the block's top row is found within 2 px.

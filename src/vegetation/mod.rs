@@ -90,6 +90,9 @@ pub struct VegetationConfig {
     pub dense: bool,
     /// Span ground patches farther than this are not searched densely (m).
     pub dense_ground_max_range_m: f64,
+    /// The span ground patches' SGBM disparities replaced by per-tile disparity planes fitted to the
+    /// images (`dense::refine_ground_planes`: SGBM's grazing-view bias removed).
+    pub ground_plane_refine: bool,
     /// Ground points around a tree's foot: within this horizontal distance (m).
     pub foot_radius_m: f64,
     /// SGBM's smoothness on the tree regions (see `dense::dense_disparity`).
@@ -138,6 +141,7 @@ impl VegetationConfig {
             max_ground_patches: 6,
             dense: true,
             dense_ground_max_range_m: 110.0,
+            ground_plane_refine: true,
             foot_radius_m: 8.0,
             dense_smooth: true,
             towers: Vec::new(),
@@ -341,6 +345,13 @@ fn dense_crown(
 fn dense_core_row(c: &dense::DenseCrop, b: &TreeBox, band: (f64, f64)) -> Option<i32> {
     let mut rows: Vec<f64> = dense_in_box(c, b, band, 1).map(|(_, y)| y as f64).collect();
     (!rows.is_empty()).then(|| median(&mut rows) as i32)
+}
+
+/// The first image row of a tree box's foot region (its lowest fifth and below), where
+/// `VegetationStage::dense_foot` looks for ground.
+fn foot_rows_from(b: &TreeBox) -> i32 {
+    let bh = b.rect_px[3] - b.rect_px[1];
+    (b.rect_px[3] - 0.2 * bh).floor() as i32
 }
 
 /// The box's dense pixels (x, y) whose disparity lies in `band`, on every `stride`-th row and column.
@@ -805,6 +816,18 @@ impl VegetationStage {
             let mut foot = bottom.filter(|_| !cut_bottom);
             let mut foot_src = "range";
             if let (Some(c), Some(f0)) = (&dense, foot) {
+                // The foot's ground on plane-refined disparities (the crown and trunk tiles drop out:
+                // a copy, the crown's measurements above keep SGBM's).
+                let refined;
+                let c = if self.cfg.ground_plane_refine {
+                    let mut r = c.clone();
+                    let y_lo = foot_rows_from(b);
+                    dense::refine_ground_planes(&lg, &rg, &mut r, |_, y| y < y_lo)?;
+                    refined = r;
+                    &refined
+                } else {
+                    c
+                };
                 if let Some(f) = self.dense_foot(c, b, &g, &f0) {
                     foot = Some(f);
                     foot_src = "dense ground";
@@ -1047,18 +1070,21 @@ impl VegetationStage {
             else {
                 continue;
             };
-            let Some(c) =
+            let Some(mut c) =
                 dense::dense_disparity(lg, rg, reg, fb / (zmax * 1.3), fb / (zmin / 1.3), true)?
             else {
                 continue;
             };
+            let in_box = |x: i32, y: i32| tree_boxes.iter().any(|b| b.contains(x as f64, y as f64));
+            let refined = if self.cfg.ground_plane_refine {
+                Some(dense::refine_ground_planes(lg, rg, &mut c, in_box)?)
+            } else {
+                None
+            };
             let mut local = GroundModel::new(self.ground.home_z_m, self.cfg.ground);
             let mut pts = Vec::new();
             for (x, y, d) in c.pixels() {
-                if x % 2 != 0
-                    || y % 2 != 0
-                    || tree_boxes.iter().any(|b| b.contains(x as f64, y as f64))
-                {
+                if x % 2 != 0 || y % 2 != 0 || in_box(x, y) {
                     continue;
                 }
                 let Some(p) = self.rig.disparity_to_point_rect(x as f64, y as f64, d) else {
@@ -1091,6 +1117,7 @@ impl VegetationStage {
                 region = ?reg,
                 points = pts.len(),
                 kept = self.ground.len() - before,
+                ?refined,
                 z_m = plane.at(en[0], en[1]),
                 "ground under the wires"
             );
@@ -1109,8 +1136,7 @@ impl VegetationStage {
         g: &GroundFromRect,
         f0: &Point3<f64>,
     ) -> Option<Point3<f64>> {
-        let bh = b.rect_px[3] - b.rect_px[1];
-        let y_lo = (b.rect_px[3] - 0.2 * bh).floor() as i32;
+        let y_lo = foot_rows_from(b);
         let (dmin, dmax) = self.d_range();
         let cam = g.camera_in_ground();
         // The foot's crop holds the trunk and the crown's lower part above the ground: the fit starts at
