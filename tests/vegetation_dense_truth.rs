@@ -27,8 +27,8 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
 /// ahead at grazing angles) and t = 66 s (return, 42.8 m up). SGBM's errors on terrain pixels of the
 /// lower image half (ground at 40–160 m, 4.5–18 px of disparity): median −0.14 px in the outbound
 /// view (−0.01 on the return), quartiles ±0.2–0.4 px; at 100 m and 7 px, 0.1 px is 1.5 m of range
-/// and ≈ 0.5 m of ground height. After the per-tile plane fit: median −0.001 / +0.007 px, quartiles
-/// ±0.13–0.17 px, 92–95 % within ±0.5 px (when written).
+/// and ≈ 0.5 m of ground height. After the per-tile plane fit: median −0.007 / +0.014 px, quartiles
+/// ±0.12–0.18 px, 88–93 % within ±0.5 px (when written; the tiles that fail keep SGBM's values).
 #[test]
 fn sgbm_far_ground_disparities_against_the_renderer() {
     let scene = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/scenes/veg_corridor.toml");
