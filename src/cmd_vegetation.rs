@@ -32,8 +32,8 @@ pub struct EvalClearanceArgs {
     /// share of the errors).
     #[arg(long)]
     true_poses: bool,
-    /// Keep SGBM's disparities on the ground under the spans instead of the fitted disparity planes
-    /// (for comparison; docs/vegetation.md).
+    /// Keep SGBM's disparities on the ground (under the spans, around the tree feet) instead of the
+    /// fitted disparity planes (for comparison; docs/vegetation.md, session 10).
     #[arg(long)]
     no_plane_refine: bool,
     /// The flight's scene file, if the manifest's path does not resolve from here.

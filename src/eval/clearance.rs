@@ -189,7 +189,7 @@ pub struct ClearanceEval {
     pub ground: GroundSource,
     /// `telemetry` (the tlog, as in flight) or `true` (`--true-poses`).
     pub poses: String,
-    /// Whether the span ground's disparities were plane-refined (`ClearanceOptions::plane_refine`).
+    /// Whether the dense ground's disparities were plane-refined (`ClearanceOptions::plane_refine`).
     pub ground_plane_refine: bool,
     pub frames: usize,
     pub frames_without_pose: usize,

@@ -90,8 +90,9 @@ pub struct VegetationConfig {
     pub dense: bool,
     /// Span ground patches farther than this are not searched densely (m).
     pub dense_ground_max_range_m: f64,
-    /// The span ground patches' SGBM disparities replaced by per-tile disparity planes fitted to the
-    /// images (`dense::refine_ground_planes`: SGBM's grazing-view bias removed).
+    /// The dense ground's SGBM disparities (span ground patches, tree feet) replaced by per-tile
+    /// disparity planes fitted to the images where they fit (`dense::refine_ground_planes`: SGBM's
+    /// grazing-view bias removed).
     pub ground_plane_refine: bool,
     /// Ground points around a tree's foot: within this horizontal distance (m).
     pub foot_radius_m: f64,
