@@ -169,14 +169,24 @@ pub fn refine_ground_planes(
         .iter()
         .filter(|v| v.is_finite())
         .fold(0.0f32, |m, v| m.max(*v));
+    // The rows that hold a usable pixel (a tree foot's skip mask leaves only the box's bottom rows):
+    // only those are smoothed and tiled.
+    let usable_row = |y: i32| (x0..x1).any(|x| crop.at(x, y).is_some() && !skip(x, y));
+    let (Some(ry0), Some(ry1)) = (
+        (y0..y1).find(|y| usable_row(*y)),
+        (y0..y1).rev().find(|y| usable_row(*y)),
+    ) else {
+        return Ok(stats);
+    };
     let (w, h) = (left_gray.cols(), left_gray.rows());
-    // The buffers: the crop, reaching left by the largest disparity (the right image's matches), with a
-    // margin for the smoothing and the interpolation.
+    // The buffers: the usable rows of the crop, reaching left by the largest disparity (the right
+    // image's matches), with a margin for the smoothing (its kernel reaches 3 px, so the values inside
+    // are those of the whole image smoothed) and the interpolation.
     let m = 4;
     let bx0 = (x0 - d_max.ceil() as i32 - 2 - m).max(0);
     let bx1 = (x1 + m).min(w);
-    let by0 = (y0 - m).max(0);
-    let by1 = (y1 + m).min(h);
+    let by0 = (ry0 - m).max(0);
+    let by1 = (ry1 + 1 + m).min(h);
     if bx1 - bx0 < 8 || by1 - by0 < 8 {
         return Ok(stats);
     }
@@ -211,8 +221,10 @@ pub fn refine_ground_planes(
         Some((a + (b - a) * fr, g0 + (g1 - g0) * fr))
     };
     let t = PLANE_TILE_PX;
+    // The tile grid stays anchored at the crop's corner; rows of tiles without a usable row are left out.
     let tiles: Vec<(i32, i32)> = (y0..y1)
         .step_by(t as usize)
+        .filter(|ty| ty + t > ry0 && *ty <= ry1)
         .flat_map(|ty| (x0..x1).step_by(t as usize).map(move |tx| (tx, ty)))
         .collect();
     // Tiles are independent: fitted in parallel, written back in order.
