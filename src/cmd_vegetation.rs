@@ -36,6 +36,10 @@ pub struct EvalClearanceArgs {
     /// fitted disparity planes (for comparison; docs/vegetation.md, session 10).
     #[arg(long)]
     no_plane_refine: bool,
+    /// Fit the refined ground tiles' disparity slopes instead of taking them from the ground's
+    /// orientation (for comparison; docs/vegetation.md, session 11).
+    #[arg(long)]
+    free_plane_slopes: bool,
     /// The flight's scene file, if the manifest's path does not resolve from here.
     #[arg(long)]
     scene: Option<PathBuf>,
@@ -98,6 +102,7 @@ pub fn eval_clearance(a: EvalClearanceArgs) -> Result<()> {
         min_sightings_alarm: a.min_sightings,
         true_poses: a.true_poses,
         plane_refine: !a.no_plane_refine,
+        plane_shape: !a.free_plane_slopes,
         scene: a.scene.clone(),
         max_range_m: a.max_range_m,
         features: parse_features(&a.features)?,

@@ -75,6 +75,8 @@ pub struct ClearanceOptions {
     pub true_poses: bool,
     /// [`VegetationConfig::ground_plane_refine`] (on by default; off for comparison).
     pub plane_refine: bool,
+    /// [`VegetationConfig::ground_plane_shape`] (on by default; off: the tiles' slopes are fitted).
+    pub plane_shape: bool,
 }
 
 impl Default for ClearanceOptions {
@@ -96,6 +98,7 @@ impl Default for ClearanceOptions {
             min_sightings_alarm: None,
             true_poses: false,
             plane_refine: true,
+            plane_shape: true,
         }
     }
 }
@@ -191,6 +194,8 @@ pub struct ClearanceEval {
     pub poses: String,
     /// Whether the dense ground's disparities were plane-refined (`ClearanceOptions::plane_refine`).
     pub ground_plane_refine: bool,
+    /// Whether the refined tiles' slopes came from the ground's orientation (`plane_shape`).
+    pub ground_plane_shape: bool,
     pub frames: usize,
     pub frames_without_pose: usize,
     /// Trees measured (matched to a true tree).
@@ -581,6 +586,7 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
     let mut cfg = VegetationConfig::new(voltage, table);
     cfg.ground_source = opt.ground;
     cfg.ground_plane_refine = opt.plane_refine;
+    cfg.ground_plane_shape = opt.plane_shape;
     cfg.max_range_m = opt.max_range_m;
     cfg.trees.feature_region = opt.features;
     cfg.line_altitude_m = Some(origin.alt_m);
@@ -950,6 +956,7 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
         ground: opt.ground,
         poses: if opt.true_poses { "true" } else { "telemetry" }.into(),
         ground_plane_refine: opt.plane_refine,
+        ground_plane_shape: opt.plane_shape,
         frames: n_frames,
         frames_without_pose: no_pose,
         trees: measured.len(),

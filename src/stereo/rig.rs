@@ -242,6 +242,11 @@ impl StereoRig {
         self.rect.p1[(0, 0)]
     }
 
+    /// Rectified principal point (cx, cy) of the left camera in pixels (P1's third column).
+    pub fn principal_point_rect(&self) -> (f64, f64) {
+        (self.rect.p1[(0, 2)], self.rect.p1[(1, 2)])
+    }
+
     /// Rectified focal length in metres, when the pixel pitch is known.
     pub fn focal_m(&self) -> Option<f64> {
         self.pixel_pitch_m.map(|p| p * self.focal_px())

@@ -138,6 +138,39 @@ pub struct PlaneRefineStats {
 /// 100 m are ≈ 3 m of ground along the view) and large enough for ≈ 0.02 px of disparity noise.
 pub const PLANE_TILE_PX: i32 = 24;
 
+/// The ground's orientation in the rectified left camera: with it, a tile's disparity plane has one
+/// unknown instead of three. A plane n·X = k seen by a rectified pair has disparity
+/// d(x, y) = (B / k)·n·(x − cx, y − cy, f), so across a tile d(x, y) = a · s(x, y) / s(x₀, y₀) with
+/// s = n·(x − cx, y − cy, f): its slopes follow from its centre value. The terrain's own slope (n is
+/// gravity's up here) changes them by B·Δn / k — 6·10⁻⁴ px/px for a 10 % slope seen from 40 m, 0.007 px
+/// at a tile's corner — while fitted freely they came out ±0.05 px/px on the blurred, low-contrast
+/// ground of the simulator's return legs (±2 m of height at a tile's corners from 60 m).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GroundShape {
+    /// The ground's normal in the rectified left frame (any length, either sign).
+    pub normal_rect: [f64; 3],
+    pub cx_px: f64,
+    pub cy_px: f64,
+    pub f_px: f64,
+}
+
+impl GroundShape {
+    /// s(x, y) = n·(x − cx, y − cy, f).
+    pub fn s(&self, x: f64, y: f64) -> f64 {
+        let n = self.normal_rect;
+        n[0] * (x - self.cx_px) + n[1] * (y - self.cy_px) + n[2] * self.f_px
+    }
+}
+
+/// How [`refine_ground_planes`] fits and what it does with the tiles that fail.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct PlaneRefineOptions {
+    /// The ground's orientation: the tiles' slopes follow from it (`None`: fitted).
+    pub shape: Option<GroundShape>,
+    /// Drop the SGBM values of tiles tried and not kept (else they stay).
+    pub drop_failed: bool,
+}
+
 /// A refined tile's SGBM disparities within this of its plane are the plane's surface (px).
 const PLANE_AGREE_PX: f64 = 1.0;
 
@@ -152,15 +185,18 @@ const PLANE_AGREE_PX: f64 = 1.0;
 /// converges within 1 px of its start with a standard error of `a` under 0.1 px and 80 % of its SGBM
 /// disparities lie within 1 px of the plane (one surface, not a crown's edge over the ground); those
 /// pixels take the plane's value, the rest of the tile is dropped (not the plane's surface). Tiles that
-/// fail keep SGBM's values (weak texture, a crown, a trunk: the callers' robust fits sort those out, and
-/// dropping them could leave a foot's ground with only crown points). `skip(x, y)`: pixels neither used
-/// nor changed (tree boxes).
+/// fail keep SGBM's values unless `opt.drop_failed` (weak texture, a crown, a trunk: a tree foot keeps
+/// them — dropping them could leave its ground with only crown points; the span ground drops them).
+/// With `opt.shape` (the ground's orientation) the slopes b, c follow from a ([`GroundShape`]) and the
+/// fit has three unknowns. `skip(x, y)`: pixels neither used nor changed (tree boxes).
 pub fn refine_ground_planes(
     left_gray: &Mat,
     right_gray: &Mat,
     crop: &mut DenseCrop,
     skip: impl Fn(i32, i32) -> bool + Sync,
+    opt: PlaneRefineOptions,
 ) -> Result<PlaneRefineStats, VegetationError> {
+    let shape = opt.shape;
     let mut stats = PlaneRefineStats::default();
     let [x0, y0, x1, y1] = crop.region;
     let cw = x1 - x0;
@@ -247,7 +283,7 @@ pub fn refine_ground_planes(
                 return (false, None, px);
             }
             let (cx, cy) = (0.5 * (tx + ex) as f64, 0.5 * (ty + ey) as f64);
-            let plane = fit_disparity_plane(&px, cx, cy, |x, y| at(&lb, x, y), right_at)
+            let plane = fit_disparity_plane(&px, cx, cy, shape, |x, y| at(&lb, x, y), right_at)
                 .map(|p| (p, cx, cy))
                 .filter(|(p, cx, cy)| {
                     // One surface: most of SGBM's disparities agree with the plane. A tile across a
@@ -267,6 +303,11 @@ pub fn refine_ground_planes(
     for (tried, plane, px) in fits {
         stats.tried += tried as usize;
         let Some((p, cx, cy)) = plane else {
+            if tried && opt.drop_failed {
+                for (x, y, _) in px {
+                    crop.disparity_px[((y - y0) * cw + (x - x0)) as usize] = f32::NAN;
+                }
+            }
             continue;
         };
         stats.accepted += 1;
@@ -288,50 +329,94 @@ pub fn refine_ground_planes(
 type TileFit = (bool, Option<([f64; 3], f64, f64)>, Vec<(i32, i32, f64)>);
 
 /// The Gauss–Newton fit of [`refine_ground_planes`] on one tile's pixels (x, y, SGBM disparity):
-/// the plane (a, b, c) about (cx, cy), or `None` when it does not converge or fails the checks.
+/// the plane (a, b, c) about (cx, cy), or `None` when it does not converge or fails the checks. With a
+/// `shape`, b and c follow from a (`GroundShape`): three unknowns (a, gain, offset) instead of five.
 fn fit_disparity_plane(
     px: &[(i32, i32, f64)],
     cx: f64,
     cy: f64,
+    shape: Option<GroundShape>,
+    left: impl Fn(i32, i32) -> f64,
+    right: impl Fn(f64, i32) -> Option<(f64, f64)>,
+) -> Option<[f64; 3]> {
+    let mut ds: Vec<f64> = px.iter().map(|p| p.2).collect();
+    ds.sort_by(f64::total_cmp);
+    let d0 = ds[ds.len() / 2];
+    match shape {
+        None => fit_tile::<5>(px, cx, cy, d0, None, left, right),
+        Some(sh) => {
+            let s0 = sh.s(cx, cy);
+            if s0.abs() < 1e-9 {
+                return None;
+            }
+            // d = a·(1 + kx·dx + ky·dy), kx = n_x / s0, ky = n_y / s0.
+            let k = [sh.normal_rect[0] / s0, sh.normal_rect[1] / s0];
+            fit_tile::<3>(px, cx, cy, d0, Some(k), left, right)
+        }
+    }
+}
+
+/// Gauss–Newton with Huber weights on one tile. `N` = 5: (a, b, c, gain, offset), d = a + b·dx + c·dy;
+/// `N` = 3 with `slope = Some([kx, ky])`: (a, gain, offset), d = a·(1 + kx·dx + ky·dy).
+fn fit_tile<const N: usize>(
+    px: &[(i32, i32, f64)],
+    cx: f64,
+    cy: f64,
+    d0: f64,
+    slope: Option<[f64; 2]>,
     left: impl Fn(i32, i32) -> f64,
     right: impl Fn(f64, i32) -> Option<(f64, f64)>,
 ) -> Option<[f64; 3]> {
     use nalgebra::{SMatrix, SVector};
-    let mut ds: Vec<f64> = px.iter().map(|p| p.2).collect();
-    ds.sort_by(f64::total_cmp);
-    let d0 = ds[ds.len() / 2];
     // Per pixel once: offsets from the tile centre and the left value.
     let pts: Vec<(i32, f64, f64, f64, f64)> = px
         .iter()
         .map(|&(x, y, _)| (y, x as f64, x as f64 - cx, y as f64 - cy, left(x, y)))
         .collect();
-    // (a, b, c, gain, offset)
-    let mut p = SVector::<f64, 5>::new(d0, 0.0, 0.0, 1.0, 0.0);
+    let mut p = SVector::<f64, N>::zeros();
+    p[0] = d0;
+    p[N - 2] = 1.0;
+    let plane = |p: &SVector<f64, N>| -> [f64; 3] {
+        match slope {
+            Some(k) => [p[0], p[0] * k[0], p[0] * k[1]],
+            None => [p[0], p[1], p[2]],
+        }
+    };
     // Huber threshold (grey levels): well above the sensor noise (≈ 1.5 levels), below a wire's contrast.
-    let k = 6.0;
+    let hk = 6.0;
     let mut converged = false;
     let mut last = None;
+    let mut j = [0.0f64; N];
     for _ in 0..25 {
-        // The normal equations' upper triangle (15 sums) and gradient, accumulated by hand: this loop
-        // is the refinement's whole cost.
-        let mut h = [0.0f64; 15];
-        let mut gv = SVector::<f64, 5>::zeros();
+        // The normal equations' upper triangle and gradient, accumulated by hand: this loop is the
+        // refinement's whole cost.
+        let mut h = [[0.0f64; N]; N];
+        let mut gv = SVector::<f64, N>::zeros();
         let (mut n, mut ss, mut sw) = (0usize, 0.0, 0.0);
+        let [a, b, c] = plane(&p);
+        let (gain, off) = (p[N - 2], p[N - 1]);
         for &(y, xf, dx, dy, lv) in &pts {
-            let d = p[0] + p[1] * dx + p[2] * dy;
+            let d = a + b * dx + c * dy;
             let Some((rv, rg)) = right(xf - d, y) else {
                 continue;
             };
-            let res = lv - p[3] * rv - p[4];
-            let wgt = if res.abs() <= k { 1.0 } else { k / res.abs() };
-            let gd = p[3] * rg;
-            let j = [gd, gd * dx, gd * dy, -rv, -1.0];
-            let mut m = 0;
-            for r in 0..5 {
+            let res = lv - gain * rv - off;
+            let wgt = if res.abs() <= hk { 1.0 } else { hk / res.abs() };
+            let gd = gain * rg;
+            match slope {
+                Some(k) => j[0] = gd * (1.0 + k[0] * dx + k[1] * dy),
+                None => {
+                    j[0] = gd;
+                    j[1] = gd * dx;
+                    j[2] = gd * dy;
+                }
+            }
+            j[N - 2] = -rv;
+            j[N - 1] = -1.0;
+            for r in 0..N {
                 let wj = wgt * j[r];
-                for jc in &j[r..] {
-                    h[m] += wj * jc;
-                    m += 1;
+                for cc in r..N {
+                    h[r][cc] += wj * j[cc];
                 }
                 gv[r] += wj * res;
             }
@@ -339,34 +424,34 @@ fn fit_disparity_plane(
             ss += wgt * res * res;
             sw += wgt;
         }
-        let mut hm = SMatrix::<f64, 5, 5>::zeros();
-        let mut m = 0;
-        for r in 0..5 {
-            for c in r..5 {
-                hm[(r, c)] = h[m];
-                hm[(c, r)] = h[m];
-                m += 1;
-            }
-        }
         if n < 64 {
             return None;
+        }
+        let mut hm = SMatrix::<f64, N, N>::zeros();
+        for r in 0..N {
+            for cc in r..N {
+                hm[(r, cc)] = h[r][cc];
+                hm[(cc, r)] = h[r][cc];
+            }
         }
         let inv = hm.try_inverse()?;
         let step = -(inv * gv);
         p += step;
-        last = Some((inv, ss / sw.max(1.0), n));
+        last = Some((inv[(0, 0)], ss / sw.max(1.0), n));
         if !p.iter().all(|v| v.is_finite()) || (p[0] - d0).abs() > 1.0 {
             return None;
         }
-        if step[0].abs() < 1e-3 && step[1].abs() < 1e-5 && step[2].abs() < 1e-5 {
+        let slopes_still = slope.is_some() || (step[1].abs() < 1e-5 && step[2].abs() < 1e-5);
+        if step[0].abs() < 1e-3 && slopes_still {
             converged = true;
             break;
         }
     }
-    let (inv, var, n) = last?;
-    // Standard error of `a` from the weighted residual variance (residual dof n − 5).
-    let se_a = (var * n as f64 / (n as f64 - 5.0) * inv[(0, 0)]).sqrt();
-    (converged && se_a < 0.1 && p[3] > 0.5 && p[3] < 2.0).then(|| [p[0], p[1], p[2]])
+    let (inv00, var, n) = last?;
+    // Standard error of `a` from the weighted residual variance (residual dof n − N).
+    let se_a = (var * n as f64 / (n as f64 - N as f64) * inv00).sqrt();
+    let gain = p[N - 2];
+    (converged && se_a < 0.1 && gain > 0.5 && gain < 2.0).then(|| plane(&p))
 }
 
 /// The crown's top row inside `cols = [x0, x1)`: starting at `start_row` (a row on the crown body), go up
@@ -428,8 +513,9 @@ mod tests {
     /// A slanted plane seen by a pair with a gain and offset between the cameras: d = 9 + 0.004·x +
     /// 0.03·y (the vertical slope of ground seen at a grazing angle) on a band-limited random texture.
     /// The plane-refined disparities are within 0.03 px of the truth at the median (0.005 when
-    /// written; SGBM's own 0.13, 95th percentile 0.26), nearly every tile is kept, and the pixels in
-    /// the skip mask keep SGBM's values.
+    /// written; SGBM's own 0.13, 95th percentile 0.26) with the slopes fitted, within 0.02 px (0.003)
+    /// with them from the plane's orientation; nearly every tile is kept, and the pixels in the skip
+    /// mask keep SGBM's values.
     #[test]
     fn plane_refinement_recovers_a_slanted_plane() {
         use rand::{Rng, SeedableRng};
@@ -471,7 +557,7 @@ mod tests {
             }
         }
         let region = [60, 20, 300, 188];
-        let mut crop = dense_disparity(&left, &right, region, 4.0, 20.0, true)
+        let crop = dense_disparity(&left, &right, region, 4.0, 20.0, true)
             .unwrap()
             .unwrap();
         let sgbm_err: Vec<f64> = crop
@@ -479,33 +565,54 @@ mod tests {
             .map(|(x, y, d)| (d - d_true(x as f64, y as f64)).abs())
             .collect();
         let skip = |x: i32, y: i32| (100..130).contains(&x) && (50..70).contains(&y);
-        let sgbm = crop.clone();
-        let st = refine_ground_planes(&left, &right, &mut crop, skip).unwrap();
-        assert!(st.tried >= 60, "{st:?}");
-        assert!(st.accepted * 10 >= st.tried * 9, "{st:?}");
-        let mut err = Vec::new();
-        for (x, y, d) in crop.pixels() {
-            if skip(x, y) {
-                assert_eq!(
-                    Some(d),
-                    sgbm.at(x, y),
-                    "a skipped pixel changed at ({x}, {y})"
-                );
-            } else {
-                err.push((d - d_true(x as f64, y as f64)).abs());
+        let sgbm = crop;
+        // Fitted slopes, and slopes from the plane's orientation: d = (B/k)·n·(x − cx, y − cy, f) with
+        // cx = cy = 0, f = 1000 gives n ∝ (b, c, a / 1000).
+        let shape = GroundShape {
+            normal_rect: [b, c, a / 1000.0],
+            cx_px: 0.0,
+            cy_px: 0.0,
+            f_px: 1000.0,
+        };
+        for (opt, med_max) in [
+            (PlaneRefineOptions::default(), 0.03),
+            (
+                PlaneRefineOptions {
+                    shape: Some(shape),
+                    drop_failed: true,
+                },
+                0.02,
+            ),
+        ] {
+            let mut crop = sgbm.clone();
+            let st = refine_ground_planes(&left, &right, &mut crop, skip, opt).unwrap();
+            assert!(st.tried >= 60, "{st:?}");
+            assert!(st.accepted * 10 >= st.tried * 9, "{st:?}");
+            let mut err = Vec::new();
+            for (x, y, d) in crop.pixels() {
+                if skip(x, y) {
+                    assert_eq!(
+                        Some(d),
+                        sgbm.at(x, y),
+                        "a skipped pixel changed at ({x}, {y})"
+                    );
+                } else {
+                    err.push((d - d_true(x as f64, y as f64)).abs());
+                }
             }
+            assert!(
+                err.len() * 10 >= sgbm_err.len() * 8,
+                "{} of {}",
+                err.len(),
+                sgbm_err.len()
+            );
+            err.sort_by(f64::total_cmp);
+            let med = err[err.len() / 2];
+            let p95 = err[err.len() * 95 / 100];
+            eprintln!("{opt:?}: median |error| {med:.4} px, 95th percentile {p95:.4} px");
+            assert!(med < med_max, "{opt:?}: median |error| {med} px");
+            assert!(p95 < 0.1, "{opt:?}: 95th percentile |error| {p95} px");
         }
-        assert!(
-            err.len() * 10 >= sgbm_err.len() * 8,
-            "{} of {}",
-            err.len(),
-            sgbm_err.len()
-        );
-        err.sort_by(f64::total_cmp);
-        let med = err[err.len() / 2];
-        let p95 = err[err.len() * 95 / 100];
-        assert!(med < 0.03, "median |error| {med} px");
-        assert!(p95 < 0.1, "95th percentile |error| {p95} px");
     }
 
     /// A random texture pair with a block at disparity 12 in front of a background at disparity 5:

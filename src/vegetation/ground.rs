@@ -162,7 +162,7 @@ impl Default for GroundConfig {
 /// Terrain points (ENU metres) on a 2-m grid for radius queries.
 #[derive(Debug, Default, Clone)]
 pub struct GroundModel {
-    cells: std::collections::HashMap<(i64, i64), Vec<[f32; 3]>>,
+    cells: std::collections::HashMap<(i64, i64), Cell>,
     /// Ground altitude of the home plane in the frame (z of the ground at home; normally 0).
     pub home_z_m: f64,
     pub cfg: GroundConfig,
@@ -170,6 +170,17 @@ pub struct GroundModel {
     /// Known ground points: home and one per tree (its median foot), by key.
     anchors: std::collections::BTreeMap<u64, [f64; 3]>,
 }
+
+/// One grid cell's points: a uniform sample (reservoir) of at most [`CELL_CAP`] of the `seen` points
+/// that fell into it.
+#[derive(Debug, Default, Clone)]
+struct Cell {
+    pts: Vec<[f32; 3]>,
+    seen: u64,
+}
+
+/// Points kept per cell.
+const CELL_CAP: usize = 400;
 
 /// Anchor key of home; trees use their id + 1.
 pub const HOME_ANCHOR: u64 = 0;
@@ -247,16 +258,31 @@ impl GroundModel {
         }
         let key = ((p.x / CELL_M).floor() as i64, (p.y / CELL_M).floor() as i64);
         let cell = self.cells.entry(key).or_default();
-        // Points per cell are capped so that a long hover over one spot cannot grow memory without bound.
-        if cell.len() < 400 {
-            cell.push([p.x as f32, p.y as f32, p.z as f32]);
+        // Points per cell are capped so that a long hover over one spot cannot grow memory without bound,
+        // by reservoir sampling: a cell keeps a uniform sample of all the frames that saw it, not the
+        // first frame's points (one frame at 50 m can fill a 2 m cell).
+        cell.seen += 1;
+        let q = [p.x as f32, p.y as f32, p.z as f32];
+        if cell.pts.len() < CELL_CAP {
+            cell.pts.push(q);
             self.n += 1;
+        } else {
+            // Deterministic (a re-run gives the same model): a hash of the cell and its count.
+            let h = splitmix64(
+                (key.0 as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                    ^ (key.1 as u64).rotate_left(32)
+                    ^ cell.seen,
+            );
+            let j = (h % cell.seen) as usize;
+            if j < CELL_CAP {
+                cell.pts[j] = q;
+            }
         }
     }
 
     /// Every stored ground point (ENU metres), for diagnostics.
     pub fn points(&self) -> impl Iterator<Item = &[f32; 3]> {
-        self.cells.values().flatten()
+        self.cells.values().flat_map(|c| c.pts.iter())
     }
 
     /// Stereo terrain height under (e, n), or `None` where too few ground points are known.
@@ -313,7 +339,8 @@ impl GroundModel {
             for j in j0..=j1 {
                 if let Some(c) = self.cells.get(&(i, j)) {
                     pts.extend(
-                        c.iter()
+                        c.pts
+                            .iter()
                             .map(|q| [q[0] as f64 - e, q[1] as f64 - n, q[2] as f64])
                             .filter(|q| q[0].hypot(q[1]) <= r),
                     );
@@ -385,9 +412,12 @@ impl GroundModel {
         for i in i0..=i1 {
             for j in j0..=j1 {
                 if let Some(c) = self.cells.get_mut(&(i, j)) {
-                    let before = c.len();
-                    c.retain(|q| (q[0] as f64 - e).hypot(q[1] as f64 - n) > radius_m);
-                    self.n -= before - c.len();
+                    let before = c.pts.len();
+                    c.pts
+                        .retain(|q| (q[0] as f64 - e).hypot(q[1] as f64 - n) > radius_m);
+                    let removed = before - c.pts.len();
+                    self.n -= removed;
+                    c.seen = c.seen.saturating_sub(removed as u64);
                 }
             }
         }
@@ -401,7 +431,8 @@ impl GroundModel {
             for j in j0..=j1 {
                 if let Some(c) = self.cells.get(&(i, j)) {
                     out.extend(
-                        c.iter()
+                        c.pts
+                            .iter()
                             .filter(|q| (q[0] as f64 - e).hypot(q[1] as f64 - n) <= radius_m)
                             .map(|q| [q[0] as f64, q[1] as f64, q[2] as f64]),
                     );
@@ -419,6 +450,7 @@ impl GroundModel {
             for j in j0..=j1 {
                 if let Some(c) = self.cells.get(&(i, j)) {
                     k += c
+                        .pts
                         .iter()
                         .filter(|q| (q[0] as f64 - e).hypot(q[1] as f64 - n) <= radius_m)
                         .count();
@@ -452,6 +484,14 @@ impl GroundModel {
             }
         }
     }
+}
+
+/// SplitMix64's finaliser: a well-mixed 64-bit hash.
+fn splitmix64(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
 }
 
 /// The centre of the most populated height window `band_m` wide (`zs` sorted ascending, not empty);
@@ -647,5 +687,28 @@ mod tests {
         zs.sort_by(f64::total_cmp);
         let z0 = densest_level(&zs, 1.0);
         assert!(z0.abs() < 0.3, "start level {z0}");
+    }
+
+    /// A cell seen by two frames keeps points of both (a uniform sample), not the first frame's only:
+    /// 1000 points at z = 0, then 1000 at z = 1 in one 2 m cell leave a sample of the cap's size whose
+    /// mean is ≈ 0.5, and a second model fed the same points holds the same sample.
+    #[test]
+    fn full_cells_keep_a_sample_of_every_frame() {
+        let feed = || {
+            let mut g = GroundModel::new(0.0, GroundConfig::default());
+            for k in 0..2000 {
+                let z = if k < 1000 { 0.0 } else { 1.0 };
+                let (e, n) = (0.1 + (k % 37) as f64 * 0.05, 0.1 + (k % 29) as f64 * 0.06);
+                g.add(&Point3::new(e, n, z));
+            }
+            g
+        };
+        let g = feed();
+        assert_eq!(g.len(), CELL_CAP);
+        let zs: Vec<f32> = g.points().map(|q| q[2]).collect();
+        let mean = zs.iter().sum::<f32>() / zs.len() as f32;
+        assert!((mean - 0.5).abs() < 0.1, "mean {mean}");
+        let again: Vec<f32> = feed().points().map(|q| q[2]).collect();
+        assert_eq!(zs, again);
     }
 }

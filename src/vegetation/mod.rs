@@ -32,7 +32,7 @@ use crate::journal::{FindingKind, Severity, Sighting};
 use crate::lines::{LineConfig, LineDetector};
 use crate::pipeline::Alarm;
 use crate::stereo::StereoRig;
-use nalgebra::Point3;
+use nalgebra::{Point3, Vector3};
 use opencv::core::Mat;
 use opencv::imgproc;
 use opencv::prelude::*;
@@ -94,6 +94,10 @@ pub struct VegetationConfig {
     /// disparity planes fitted to the images where they fit (`dense::refine_ground_planes`: SGBM's
     /// grazing-view bias removed).
     pub ground_plane_refine: bool,
+    /// The refinement's tiles take their slopes from the ground's orientation (gravity's up in the
+    /// rectified frame, [`dense::GroundShape`]) and fit only their disparity, gain and offset; off: the
+    /// slopes are fitted too (session 10).
+    pub ground_plane_shape: bool,
     /// Ground points around a tree's foot: within this horizontal distance (m).
     pub foot_radius_m: f64,
     /// SGBM's smoothness on the tree regions (see `dense::dense_disparity`).
@@ -143,6 +147,7 @@ impl VegetationConfig {
             dense: true,
             dense_ground_max_range_m: 110.0,
             ground_plane_refine: true,
+            ground_plane_shape: true,
             foot_radius_m: 8.0,
             dense_smooth: true,
             towers: Vec::new(),
@@ -823,7 +828,16 @@ impl VegetationStage {
                 let c = if self.cfg.ground_plane_refine {
                     let mut r = c.clone();
                     let y_lo = foot_rows_from(b);
-                    dense::refine_ground_planes(&lg, &rg, &mut r, |_, y| y < y_lo)?;
+                    dense::refine_ground_planes(
+                        &lg,
+                        &rg,
+                        &mut r,
+                        |_, y| y < y_lo,
+                        dense::PlaneRefineOptions {
+                            shape: self.ground_shape(&g),
+                            drop_failed: false,
+                        },
+                    )?;
                     refined = r;
                     &refined
                 } else {
@@ -1039,6 +1053,22 @@ impl VegetationStage {
         out
     }
 
+    /// The ground's orientation for the plane refinement: the ground frame's up in the rectified
+    /// camera (`None` with `ground_plane_shape` off).
+    fn ground_shape(&self, g: &GroundFromRect) -> Option<dense::GroundShape> {
+        if !self.cfg.ground_plane_shape {
+            return None;
+        }
+        let up_rect = g.rotation.transpose() * Vector3::z();
+        let (cx_px, cy_px) = self.rig.principal_point_rect();
+        Some(dense::GroundShape {
+            normal_rect: [up_rect.x, up_rect.y, up_rect.z],
+            cx_px,
+            cy_px,
+            f_px: self.rig.focal_px(),
+        })
+    }
+
     /// Dense ground points under the conductors ([`Self::wire_ground_centres`]): SGBM over each
     /// projected patch, pixels outside the (padded) tree boxes triangulated, a robust local plane
     /// (lowest layer, as [`GroundModel::stereo_plane`]) through them, and the points within 1 m of it kept
@@ -1078,7 +1108,19 @@ impl VegetationStage {
             };
             let in_box = |x: i32, y: i32| tree_boxes.iter().any(|b| b.contains(x as f64, y as f64));
             let refined = if self.cfg.ground_plane_refine {
-                Some(dense::refine_ground_planes(lg, rg, &mut c, in_box)?)
+                Some(dense::refine_ground_planes(
+                    lg,
+                    rg,
+                    &mut c,
+                    in_box,
+                    // Tiles that fail here (a wire across them, weak texture, a shadow) are dropped: kept,
+                    // their SGBM values (a wire's disparity spread over the ground behind it) put points
+                    // 1–3 m above the terrain near seed 7's lowest points; a span's patch has tiles enough.
+                    dense::PlaneRefineOptions {
+                        shape: self.ground_shape(g),
+                        drop_failed: true,
+                    },
+                )?)
             } else {
                 None
             };
