@@ -160,7 +160,7 @@ impl Default for GroundConfig {
 }
 
 /// Terrain points (ENU metres) on a 2-m grid for radius queries.
-#[derive(Debug, Default, Clone)]
+#[derive(Debug, Clone)]
 pub struct GroundModel {
     cells: std::collections::HashMap<(i64, i64), Cell>,
     /// Ground altitude of the home plane in the frame (z of the ground at home; normally 0).
@@ -169,6 +169,8 @@ pub struct GroundModel {
     n: usize,
     /// Known ground points: home and one per tree (its median foot), by key.
     anchors: std::collections::BTreeMap<u64, [f64; 3]>,
+    /// Points kept per cell ([`CELL_CAP`]; unbounded for [`Self::new_local`]).
+    cell_cap: usize,
 }
 
 /// One grid cell's points: a uniform sample (reservoir) of at most [`CELL_CAP`] of the `seen` points
@@ -200,10 +202,22 @@ impl GroundModel {
         let mut anchors = std::collections::BTreeMap::new();
         anchors.insert(HOME_ANCHOR, [0.0, 0.0, home_z_m]);
         Self {
+            cells: Default::default(),
             home_z_m,
             cfg,
+            n: 0,
             anchors,
-            ..Default::default()
+            cell_cap: CELL_CAP,
+        }
+    }
+
+    /// A model of one frame's patch (a span's ground patch, a tree's foot), for a local fit and then
+    /// dropped: every point is kept. Capped, its cells' samples decided the fit on the tower test's
+    /// noisy foot (a tree 4.7 or 5.7 m tall by which points a cell kept).
+    pub fn new_local(home_z_m: f64, cfg: GroundConfig) -> Self {
+        Self {
+            cell_cap: usize::MAX,
+            ..Self::new(home_z_m, cfg)
         }
     }
 
@@ -263,7 +277,7 @@ impl GroundModel {
         // first frame's points (one frame at 50 m can fill a 2 m cell).
         cell.seen += 1;
         let q = [p.x as f32, p.y as f32, p.z as f32];
-        if cell.pts.len() < CELL_CAP {
+        if cell.pts.len() < self.cell_cap {
             cell.pts.push(q);
             self.n += 1;
         } else {
@@ -274,7 +288,7 @@ impl GroundModel {
                     ^ cell.seen,
             );
             let j = (h % cell.seen) as usize;
-            if j < CELL_CAP {
+            if j < self.cell_cap {
                 cell.pts[j] = q;
             }
         }

@@ -1124,7 +1124,7 @@ impl VegetationStage {
             } else {
                 None
             };
-            let mut local = GroundModel::new(self.ground.home_z_m, self.cfg.ground);
+            let mut local = GroundModel::new_local(self.ground.home_z_m, self.cfg.ground);
             let mut pts = Vec::new();
             for (x, y, d) in c.pixels() {
                 if x % 2 != 0 || y % 2 != 0 || in_box(x, y) {
@@ -1184,7 +1184,7 @@ impl VegetationStage {
         let cam = g.camera_in_ground();
         // The foot's crop holds the trunk and the crown's lower part above the ground: the fit starts at
         // the lowest layer there (the densest layer may be the crown).
-        let mut local = GroundModel::new(
+        let mut local = GroundModel::new_local(
             self.ground.home_z_m,
             GroundConfig {
                 start_at_mode: false,
