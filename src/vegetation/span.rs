@@ -61,6 +61,10 @@ pub struct SpanConfig {
     pub sibling_curvature_ratio: f64,
     /// The refit with the shared vertex must keep its RMS within this factor of the free fit's.
     pub sibling_rms_factor: f64,
+    /// Pinned to its siblings, a curve takes their (weighted) curvature too when that still fits its
+    /// points: the phases of a span are strung to one sag, and a curve seen over a short stretch has a
+    /// poorly known curvature, so a poorly known vertex height.
+    pub sibling_curvature: bool,
 }
 
 impl Default for SpanConfig {
@@ -88,6 +92,7 @@ impl Default for SpanConfig {
             sibling_lateral_m: 20.0,
             sibling_curvature_ratio: 2.0,
             sibling_rms_factor: 1.5,
+            sibling_curvature: true,
         }
     }
 }
@@ -765,13 +770,34 @@ fn fit_parabola_at_vertex(sz: &[(f64, f64)], s_v: f64) -> Option<([f64; 3], f64)
     Some(([a, -2.0 * a * s_v, a * s_v * s_v + c], rms))
 }
 
+/// A parabola with vertex at s = `s_v` and curvature `a` given: only its height is fitted (the median
+/// of z − a (s − s_v)²).
+fn fit_parabola_at_vertex_curvature(
+    sz: &[(f64, f64)],
+    s_v: f64,
+    a: f64,
+) -> Option<([f64; 3], f64)> {
+    if sz.is_empty() {
+        return None;
+    }
+    let mut r: Vec<f64> = sz
+        .iter()
+        .map(|&(s, z)| z - a * (s - s_v) * (s - s_v))
+        .collect();
+    r.sort_by(f64::total_cmp);
+    let c = r[r.len() / 2];
+    let rms = (r.iter().map(|v| (v - c).powi(2)).sum::<f64>() / r.len() as f64).sqrt();
+    Some(([a, -2.0 * a * s_v, a * s_v * s_v + c], rms))
+}
+
 /// The phases of one span hang between the same two towers, strung to one sag, so their lowest points
 /// lie at one position along the span; a curve seen only over a short stretch near its flat bottom has
 /// a vertex that a fraction of a degree of slope moves by metres (`lowest_sigma_m`), while a sibling
 /// seen on both sides of its bottom pins it far better. So each curve's vertex position becomes the
 /// σ-weighted mean of its own and its siblings' vertices, and the curve is refitted with the vertex held
-/// there (its own points, the parabola's curvature and height free), if that fit's RMS stays within
-/// `sibling_rms_factor` of the free fit's (else the siblings are not what they seem: kept as it was).
+/// there — with the siblings' weighted curvature too (`sibling_curvature`, session 11: one sag), else
+/// with its own — if that fit's RMS stays within `sibling_rms_factor` of the free fit's (else the
+/// siblings are not what they seem: kept as it was).
 /// Siblings: parallel, laterally close, overlapping along s, similar curvature, their own lowest points
 /// observed. `profiles[i]` are curve i's (s, z) points.
 pub fn pin_to_siblings(curves: &mut [SpanCurve], profiles: &[Vec<(f64, f64)>], cfg: &SpanConfig) {
@@ -782,6 +808,12 @@ pub fn pin_to_siblings(curves: &mut [SpanCurve], profiles: &[Vec<(f64, f64)>], c
             continue;
         }
         let (mut sw, mut sws, mut from) = (0.0, 0.0, Vec::new());
+        // Curvature weights: a parabola's curvature has variance ∝ rms² / (n · L⁴) over a stretch L.
+        let wa = |c: &SpanCurve| {
+            let l = (c.s_max - c.s_min).max(1.0);
+            c.points as f64 * l.powi(4) / c.rms_m.max(0.02).powi(2)
+        };
+        let (mut swa, mut swaa) = (wa(ci), wa(ci) * ci.abc[0]);
         for (j, cj) in curves.iter().enumerate() {
             if j == i || !cj.lowest_observed || !cj.lowest_sigma_m.is_finite() {
                 continue;
@@ -803,6 +835,8 @@ pub fn pin_to_siblings(curves: &mut [SpanCurve], profiles: &[Vec<(f64, f64)>], c
             let w = 1.0 / cj.lowest_sigma_m.max(0.01).powi(2);
             sw += w;
             sws += w * s_j;
+            swa += wa(cj);
+            swaa += wa(cj) * cj.abc[0];
             from.push(cj.track);
         }
         if from.is_empty() {
@@ -823,19 +857,27 @@ pub fn pin_to_siblings(curves: &mut [SpanCurve], profiles: &[Vec<(f64, f64)>], c
             .copied()
             .filter(|&(s, z)| (z - (a * s * s + b * s + c)).abs() <= tol)
             .collect();
-        let Some((abc, rms)) = fit_parabola_at_vertex(&inl, s_g) else {
-            continue;
+        // First with the siblings' curvature too (one sag: only the height is the curve's own), else
+        // with the curvature free; either must fit the curve's points about as well as its free fit.
+        let fits = |abc: &[f64; 3], rms: f64| {
+            abc[0] > 1e-7 && rms <= cfg.sibling_rms_factor * ci.rms_m.max(0.02)
         };
-        if abc[0] <= 1e-7 || rms > cfg.sibling_rms_factor * ci.rms_m.max(0.02) {
+        let a_g = swaa / swa;
+        let pinned = cfg
+            .sibling_curvature
+            .then(|| fit_parabola_at_vertex_curvature(&inl, s_g, a_g))
+            .flatten()
+            .filter(|(abc, rms)| fits(abc, *rms))
+            .or_else(|| fit_parabola_at_vertex(&inl, s_g).filter(|(abc, rms)| fits(abc, *rms)));
+        let Some((abc, rms)) = pinned else {
             tracing::debug!(
                 track = ci.track,
                 s_g,
-                rms,
                 free_rms = ci.rms_m,
                 "siblings' vertex does not fit"
             );
             continue;
-        }
+        };
         updates.push((i, abc, rms, s_g, sigma_g, from));
     }
     for (i, abc, rms, s_g, sigma_g, from) in updates {
@@ -934,6 +976,35 @@ mod tests {
         assert!((short.lowest_enu[0] - 120.0).abs() < 0.5, "{short:?}");
         assert!((short.lowest_enu[2] - 10.0).abs() < 0.1, "{short:?}");
         assert!(short.lowest_sigma_m < 0.5);
+        // It takes their sag too (`sibling_curvature`): the well-seen phases' curvature, not its own.
+        assert!((short.abc[0] - 5e-4).abs() < 2e-5, "{short:?}");
+        let mut own_sag = SpanTracker::new(SpanConfig {
+            sibling_curvature: false,
+            ..SpanConfig::default()
+        });
+        for f in 0..3u64 {
+            own_sag.add(f, &gen(20.0, 220.0, 0.0, 15.0, 5e-4, 0.0, 10 + f));
+            own_sag.add(f, &gen(20.0, 220.0, 6.0, 20.0, 5e-4, 0.0, 20 + f));
+        }
+        for f in 3..5u64 {
+            own_sag.add(f, &gen(105.0, 140.0, -7.5, 10.0, 5e-4, 0.003, 30 + f));
+        }
+        let own = own_sag.curves();
+        let own_short = own
+            .iter()
+            .find(|c| (c.lateral_m.abs() - 7.5).abs() < 0.5)
+            .expect("the short phase");
+        eprintln!(
+            "short phase: curvature {:.3e} with the siblings' sag, {:.3e} with its own (true 5e-4); \
+             vertex height {:.3} / {:.3} m (true 10)",
+            short.abc[0], own_short.abc[0], short.lowest_enu[2], own_short.lowest_enu[2]
+        );
+        assert!(
+            (short.abc[0] - 5e-4).abs() <= (own_short.abc[0] - 5e-4).abs() + 1e-6,
+            "{} vs {}",
+            short.abc[0],
+            own_short.abc[0]
+        );
         // Without the siblings its vertex is metres off (what the pinning fixes).
         let sz: Vec<(f64, f64)> = gen(105.0, 140.0, -7.5, 10.0, 5e-4, 0.003, 33)
             .iter()
