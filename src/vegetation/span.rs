@@ -813,7 +813,8 @@ pub fn pin_to_siblings(curves: &mut [SpanCurve], profiles: &[Vec<(f64, f64)>], c
             let l = (c.s_max - c.s_min).max(1.0);
             c.points as f64 * l.powi(4) / c.rms_m.max(0.02).powi(2)
         };
-        let (mut swa, mut swaa) = (wa(ci), wa(ci) * ci.abc[0]);
+        let w_own = wa(ci);
+        let (mut swa, mut swaa) = (w_own, w_own * ci.abc[0]);
         for (j, cj) in curves.iter().enumerate() {
             if j == i || !cj.lowest_observed || !cj.lowest_sigma_m.is_finite() {
                 continue;
@@ -954,23 +955,28 @@ mod tests {
             }
             v
         };
-        let mut t = SpanTracker::new(SpanConfig::default());
-        for f in 0..3u64 {
-            t.add(f, &gen(20.0, 220.0, 0.0, 15.0, 5e-4, 0.0, 10 + f));
-            t.add(f, &gen(20.0, 220.0, 6.0, 20.0, 5e-4, 0.0, 20 + f));
-        }
-        for f in 3..5u64 {
-            t.add(f, &gen(105.0, 140.0, -7.5, 10.0, 5e-4, 0.003, 30 + f));
-            // Another wire with twice the curvature: not a sibling.
-            t.add(f, &gen(100.0, 140.0, 14.0, 12.0, 1e-3, 0.003, 40 + f));
-        }
-        let curves = t.curves();
-        let at = |lat: f64| {
+        let track = |cfg: SpanConfig| {
+            let mut t = SpanTracker::new(cfg);
+            for f in 0..3u64 {
+                t.add(f, &gen(20.0, 220.0, 0.0, 15.0, 5e-4, 0.0, 10 + f));
+                t.add(f, &gen(20.0, 220.0, 6.0, 20.0, 5e-4, 0.0, 20 + f));
+            }
+            for f in 3..5u64 {
+                t.add(f, &gen(105.0, 140.0, -7.5, 10.0, 5e-4, 0.003, 30 + f));
+                // Another wire with twice the curvature: not a sibling.
+                t.add(f, &gen(100.0, 140.0, 14.0, 12.0, 1e-3, 0.003, 40 + f));
+            }
+            t.curves()
+        };
+        let curve_at = |curves: &[SpanCurve], lat: f64| -> SpanCurve {
             curves
                 .iter()
                 .find(|c| (c.lateral_m.abs() - lat.abs()).abs() < 0.5)
                 .unwrap_or_else(|| panic!("no curve at lateral {lat}: {curves:?}"))
+                .clone()
         };
+        let curves = track(SpanConfig::default());
+        let at = |lat: f64| curve_at(&curves, lat);
         let short = at(-7.5);
         assert_eq!(short.lowest_from_tracks.len(), 2, "{short:?}");
         assert!((short.lowest_enu[0] - 120.0).abs() < 0.5, "{short:?}");
@@ -978,22 +984,13 @@ mod tests {
         assert!(short.lowest_sigma_m < 0.5);
         // It takes their sag too (`sibling_curvature`): the well-seen phases' curvature, not its own.
         assert!((short.abc[0] - 5e-4).abs() < 2e-5, "{short:?}");
-        let mut own_sag = SpanTracker::new(SpanConfig {
-            sibling_curvature: false,
-            ..SpanConfig::default()
-        });
-        for f in 0..3u64 {
-            own_sag.add(f, &gen(20.0, 220.0, 0.0, 15.0, 5e-4, 0.0, 10 + f));
-            own_sag.add(f, &gen(20.0, 220.0, 6.0, 20.0, 5e-4, 0.0, 20 + f));
-        }
-        for f in 3..5u64 {
-            own_sag.add(f, &gen(105.0, 140.0, -7.5, 10.0, 5e-4, 0.003, 30 + f));
-        }
-        let own = own_sag.curves();
-        let own_short = own
-            .iter()
-            .find(|c| (c.lateral_m.abs() - 7.5).abs() < 0.5)
-            .expect("the short phase");
+        let own_short = curve_at(
+            &track(SpanConfig {
+                sibling_curvature: false,
+                ..SpanConfig::default()
+            }),
+            -7.5,
+        );
         eprintln!(
             "short phase: curvature {:.3e} with the siblings' sag, {:.3e} with its own (true 5e-4); \
              vertex height {:.3} / {:.3} m (true 10)",
