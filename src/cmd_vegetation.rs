@@ -40,6 +40,10 @@ pub struct EvalClearanceArgs {
     /// orientation (for comparison; docs/vegetation.md, session 11).
     #[arg(long)]
     free_plane_slopes: bool,
+    /// Place each tree top at the median SGBM disparity of the crown's top rows instead of that
+    /// disparity fitted to the images (for comparison; docs/vegetation.md, session 12).
+    #[arg(long)]
+    no_top_fit: bool,
     /// The flight's scene file, if the manifest's path does not resolve from here.
     #[arg(long)]
     scene: Option<PathBuf>,
@@ -103,6 +107,7 @@ pub fn eval_clearance(a: EvalClearanceArgs) -> Result<()> {
         true_poses: a.true_poses,
         plane_refine: !a.no_plane_refine,
         plane_shape: !a.free_plane_slopes,
+        top_fit: !a.no_top_fit,
         scene: a.scene.clone(),
         max_range_m: a.max_range_m,
         features: parse_features(&a.features)?,

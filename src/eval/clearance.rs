@@ -77,6 +77,9 @@ pub struct ClearanceOptions {
     pub plane_refine: bool,
     /// [`VegetationConfig::ground_plane_shape`] (on by default; off: the tiles' slopes are fitted).
     pub plane_shape: bool,
+    /// [`TreeConfig::top_depth_fit`](crate::vegetation::trees::TreeConfig::top_depth_fit) (on by
+    /// default; off: the top rows' median SGBM disparity).
+    pub top_fit: bool,
 }
 
 impl Default for ClearanceOptions {
@@ -99,6 +102,7 @@ impl Default for ClearanceOptions {
             true_poses: false,
             plane_refine: true,
             plane_shape: true,
+            top_fit: true,
         }
     }
 }
@@ -196,6 +200,8 @@ pub struct ClearanceEval {
     pub ground_plane_refine: bool,
     /// Whether the refined tiles' slopes came from the ground's orientation (`plane_shape`).
     pub ground_plane_shape: bool,
+    /// Whether the tree tops' disparities were fitted to the images (`top_fit`).
+    pub tree_top_fit: bool,
     pub frames: usize,
     pub frames_without_pose: usize,
     /// Trees measured (matched to a true tree).
@@ -587,6 +593,7 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
     cfg.ground_source = opt.ground;
     cfg.ground_plane_refine = opt.plane_refine;
     cfg.ground_plane_shape = opt.plane_shape;
+    cfg.trees.top_depth_fit = opt.top_fit;
     cfg.max_range_m = opt.max_range_m;
     cfg.trees.feature_region = opt.features;
     cfg.line_altitude_m = Some(origin.alt_m);
@@ -957,6 +964,7 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
         poses: if opt.true_poses { "true" } else { "telemetry" }.into(),
         ground_plane_refine: opt.plane_refine,
         ground_plane_shape: opt.plane_shape,
+        tree_top_fit: opt.top_fit,
         frames: n_frames,
         frames_without_pose: no_pose,
         trees: measured.len(),

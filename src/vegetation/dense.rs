@@ -214,47 +214,9 @@ pub fn refine_ground_planes(
     ) else {
         return Ok(stats);
     };
-    let (w, h) = (left_gray.cols(), left_gray.rows());
-    // The buffers: the usable rows of the crop, reaching left by the largest disparity (the right
-    // image's matches), with a margin for the smoothing (its kernel reaches 3 px, so the values inside
-    // are those of the whole image smoothed) and the interpolation.
-    let m = 4;
-    let bx0 = (x0 - d_max.ceil() as i32 - 2 - m).max(0);
-    let bx1 = (x1 + m).min(w);
-    let by0 = (ry0 - m).max(0);
-    let by1 = (ry1 + 1 + m).min(h);
-    if bx1 - bx0 < 8 || by1 - by0 < 8 {
+    let Some(buf) = PairBuffers::new(left_gray, right_gray, [x0, ry0, x1, ry1 + 1], d_max as f64)?
+    else {
         return Ok(stats);
-    }
-    let roi = Rect::new(bx0, by0, bx1 - bx0, by1 - by0);
-    let smooth = |img: &Mat| -> Result<Vec<f32>, VegetationError> {
-        let mut f = Mat::default();
-        Mat::roi(img, roi)?.convert_to(&mut f, opencv::core::CV_32F, 1.0, 0.0)?;
-        let mut b = Mat::default();
-        opencv::imgproc::gaussian_blur(
-            &f,
-            &mut b,
-            opencv::core::Size::new(0, 0),
-            0.7,
-            0.7,
-            opencv::core::BORDER_REPLICATE,
-        )?;
-        Ok(b.data_typed::<f32>()?.to_vec())
-    };
-    let (lb, rb) = (smooth(left_gray)?, smooth(right_gray)?);
-    let bw = bx1 - bx0;
-    let at = |buf: &[f32], x: i32, y: i32| buf[((y - by0) * bw + (x - bx0)) as usize] as f64;
-    // R and ∂R/∂x at (x, y), x fractional; `None` too near the buffer's edge.
-    let right_at = |x: f64, y: i32| -> Option<(f64, f64)> {
-        let xi = x.floor();
-        if !(xi >= (bx0 + 1) as f64 && xi + 2.0 < bx1 as f64) {
-            return None;
-        }
-        let (xi, fr) = (xi as i32, x - xi);
-        let (a, b) = (at(&rb, xi, y), at(&rb, xi + 1, y));
-        let g0 = 0.5 * (b - at(&rb, xi - 1, y));
-        let g1 = 0.5 * (at(&rb, xi + 2, y) - a);
-        Some((a + (b - a) * fr, g0 + (g1 - g0) * fr))
     };
     let t = PLANE_TILE_PX;
     // The tile grid stays anchored at the crop's corner; rows of tiles without a usable row are left out.
@@ -283,20 +245,27 @@ pub fn refine_ground_planes(
                 return (false, None, px);
             }
             let (cx, cy) = (0.5 * (tx + ex) as f64, 0.5 * (ty + ey) as f64);
-            let plane = fit_disparity_plane(&px, cx, cy, shape, |x, y| at(&lb, x, y), right_at)
-                .map(|p| (p, cx, cy))
-                .filter(|(p, cx, cy)| {
-                    // One surface: most of SGBM's disparities agree with the plane. A tile across a
-                    // crown's edge fits one blended plane that SGBM's two layers disagree with.
-                    let near = px
-                        .iter()
-                        .filter(|q| {
-                            let d = p[0] + p[1] * (q.0 as f64 - cx) + p[2] * (q.1 as f64 - cy);
-                            (d - q.2).abs() <= PLANE_AGREE_PX
-                        })
-                        .count();
-                    near * 10 >= px.len() * 8
-                });
+            let plane = fit_disparity_plane(
+                &px,
+                cx,
+                cy,
+                shape,
+                |x, y| buf.left(x, y),
+                |x, y| buf.right(x, y),
+            )
+            .map(|p| (p, cx, cy))
+            .filter(|(p, cx, cy)| {
+                // One surface: most of SGBM's disparities agree with the plane. A tile across a
+                // crown's edge fits one blended plane that SGBM's two layers disagree with.
+                let near = px
+                    .iter()
+                    .filter(|q| {
+                        let d = p[0] + p[1] * (q.0 as f64 - cx) + p[2] * (q.1 as f64 - cy);
+                        (d - q.2).abs() <= PLANE_AGREE_PX
+                    })
+                    .count();
+                near * 10 >= px.len() * 8
+            });
             (true, plane, px)
         })
         .collect();
@@ -322,6 +291,129 @@ pub fn refine_ground_planes(
         }
     }
     Ok(stats)
+}
+
+/// Both images, lightly smoothed (σ 0.7 px), over the rows `[y0, y1)` of a region `[x0, x1)` reaching
+/// left by its largest disparity (the right image's matches), with a margin for the smoothing (its kernel
+/// reaches 3 px, so the values inside are those of the whole image smoothed) and the interpolation.
+struct PairBuffers {
+    lb: Vec<f32>,
+    rb: Vec<f32>,
+    bx0: i32,
+    bx1: i32,
+    by0: i32,
+    bw: i32,
+}
+
+impl PairBuffers {
+    fn new(
+        left_gray: &Mat,
+        right_gray: &Mat,
+        region: RegionPx,
+        d_max: f64,
+    ) -> Result<Option<Self>, VegetationError> {
+        let [x0, y0, x1, y1] = region;
+        let (w, h) = (left_gray.cols(), left_gray.rows());
+        let m = 4;
+        let bx0 = (x0 - d_max.ceil() as i32 - 2 - m).max(0);
+        let bx1 = (x1 + m).min(w);
+        let by0 = (y0 - m).max(0);
+        let by1 = (y1 + m).min(h);
+        if bx1 - bx0 < 8 || by1 - by0 < 8 {
+            return Ok(None);
+        }
+        let roi = Rect::new(bx0, by0, bx1 - bx0, by1 - by0);
+        let smooth = |img: &Mat| -> Result<Vec<f32>, VegetationError> {
+            let mut f = Mat::default();
+            Mat::roi(img, roi)?.convert_to(&mut f, opencv::core::CV_32F, 1.0, 0.0)?;
+            let mut b = Mat::default();
+            opencv::imgproc::gaussian_blur(
+                &f,
+                &mut b,
+                opencv::core::Size::new(0, 0),
+                0.7,
+                0.7,
+                opencv::core::BORDER_REPLICATE,
+            )?;
+            Ok(b.data_typed::<f32>()?.to_vec())
+        };
+        Ok(Some(Self {
+            lb: smooth(left_gray)?,
+            rb: smooth(right_gray)?,
+            bx0,
+            bx1,
+            by0,
+            bw: bx1 - bx0,
+        }))
+    }
+
+    fn at(&self, buf: &[f32], x: i32, y: i32) -> f64 {
+        buf[((y - self.by0) * self.bw + (x - self.bx0)) as usize] as f64
+    }
+
+    /// L at pixel (x, y) of the region.
+    fn left(&self, x: i32, y: i32) -> f64 {
+        self.at(&self.lb, x, y)
+    }
+
+    /// R and ∂R/∂x at (x, y), x fractional; `None` too near the buffer's edge.
+    fn right(&self, x: f64, y: i32) -> Option<(f64, f64)> {
+        let xi = x.floor();
+        if !(xi >= (self.bx0 + 1) as f64 && xi + 2.0 < self.bx1 as f64) {
+            return None;
+        }
+        let (xi, fr) = (xi as i32, x - xi);
+        let rb = &self.rb;
+        let (a, b) = (self.at(rb, xi, y), self.at(rb, xi + 1, y));
+        let g0 = 0.5 * (b - self.at(rb, xi - 1, y));
+        let g1 = 0.5 * (self.at(rb, xi + 2, y) - a);
+        Some((a + (b - a) * fr, g0 + (g1 - g0) * fr))
+    }
+}
+
+/// The disparity of a small, roughly fronto-parallel patch (a crown's top rows), fitted to the images
+/// like a ground tile ([`refine_ground_planes`]) with a constant disparity: Gauss–Newton on
+/// Σ w·(L(x, y) − g·R(x − d, y) − o)² over (d, g, o) with Huber weights, started at the pixels' median
+/// SGBM disparity. `px`: (x, y, SGBM disparity) of the patch's pixels. SGBM's own values come from
+/// whole-pixel steps with parabola interpolation: their median over a crown's top locks to whole or half
+/// pixels (8.0, 9.0, 7.125 px at ≈ 100 m, where 0.1 px is 1.4 m of range). `None` when there are
+/// fewer than 64 usable pixels or the fit fails (no convergence within 1 px of its start, a standard
+/// error of d ≥ 0.1 px, a gain outside 0.5–2).
+pub fn fit_patch_disparity(
+    left_gray: &Mat,
+    right_gray: &Mat,
+    px: &[(i32, i32, f64)],
+) -> Result<Option<f64>, VegetationError> {
+    if px.len() < 64 {
+        return Ok(None);
+    }
+    let (mut x0, mut y0, mut x1, mut y1) = (i32::MAX, i32::MAX, i32::MIN, i32::MIN);
+    let mut d_max = 0.0f64;
+    for &(x, y, d) in px {
+        (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x + 1), y1.max(y + 1));
+        d_max = d_max.max(d);
+    }
+    let (w, h) = (left_gray.cols(), left_gray.rows());
+    if x0 < 0 || y0 < 0 || x1 > w || y1 > h {
+        return Ok(None);
+    }
+    let Some(buf) = PairBuffers::new(left_gray, right_gray, [x0, y0, x1, y1], d_max + 1.0)? else {
+        return Ok(None);
+    };
+    let mut ds: Vec<f64> = px.iter().map(|p| p.2).collect();
+    ds.sort_by(f64::total_cmp);
+    let d0 = ds[ds.len() / 2];
+    let (cx, cy) = (0.5 * (x0 + x1) as f64, 0.5 * (y0 + y1) as f64);
+    Ok(fit_tile::<3>(
+        px,
+        cx,
+        cy,
+        d0,
+        Some([0.0, 0.0]),
+        |x, y| buf.left(x, y),
+        |x, y| buf.right(x, y),
+    )
+    .map(|p| p[0]))
 }
 
 /// One tile of [`refine_ground_planes`]: whether it was tried, its plane (a, b, c about the centre
@@ -613,6 +705,83 @@ mod tests {
             assert!(med < med_max, "{opt:?}: median |error| {med} px");
             assert!(p95 < 0.1, "{opt:?}: 95th percentile |error| {p95} px");
         }
+    }
+
+    /// A crown's tip: a narrowing wedge at a fractional disparity (7.3 px) in front of a background at
+    /// 4.8 px, both with smooth textures, a gain and offset between the cameras. The tip rows' SGBM
+    /// pixels, fitted as one disparity, give it within 0.03 px (7.2989 when written; their median
+    /// 7.25, locked to a quarter pixel). Too few pixels give `None`.
+    #[test]
+    fn patch_fit_recovers_a_crown_tip_disparity() {
+        use rand::{Rng, SeedableRng};
+        let (w, h) = (300, 160);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let mut waves = || -> Vec<(f64, f64, f64, f64)> {
+            (0..30)
+                .map(|_| {
+                    let wl = rng.gen_range(3.0..16.0);
+                    let th = rng.gen_range(0.0..std::f64::consts::PI);
+                    let k = 2.0 * std::f64::consts::PI / wl;
+                    (
+                        k * th.cos(),
+                        k * th.sin(),
+                        rng.gen_range(0.0..6.3),
+                        rng.gen_range(3.0..10.0),
+                    )
+                })
+                .collect()
+        };
+        let (wf, wb) = (waves(), waves());
+        let tex = |ws: &[(f64, f64, f64, f64)], x: f64, y: f64| -> f64 {
+            ws.iter()
+                .map(|(kx, ky, ph, amp)| amp * (kx * x + ky * y + ph).sin())
+                .sum::<f64>()
+        };
+        let (d_tip, d_bg) = (7.3, 4.8);
+        // The wedge: apex at (180, 40), half-width 0.45 px per row below it.
+        let in_tip = |x: f64, y: f64| y >= 40.0 && (x - 180.0).abs() <= 0.45 * (y - 40.0);
+        let mut left = Mat::new_rows_cols_with_default(h, w, CV_8U, Scalar::all(0.0)).unwrap();
+        let mut right = left.clone();
+        for y in 0..h {
+            for x in 0..w {
+                let (xf, yf) = (x as f64, y as f64);
+                let l = if in_tip(xf, yf) {
+                    100.0 + tex(&wf, xf, yf)
+                } else {
+                    140.0 + tex(&wb, xf, yf)
+                };
+                *left.at_2d_mut::<u8>(y, x).unwrap() = l.round().clamp(0.0, 255.0) as u8;
+                // Right pixel x' shows the left point x' + d: the wedge where it covers it.
+                let r = if in_tip(xf + d_tip, yf) {
+                    100.0 + tex(&wf, xf + d_tip, yf)
+                } else {
+                    140.0 + tex(&wb, xf + d_bg, yf)
+                };
+                *right.at_2d_mut::<u8>(y, x).unwrap() =
+                    (0.93 * r + 4.0).round().clamp(0.0, 255.0) as u8;
+            }
+        }
+        let crop = dense_disparity(&left, &right, [120, 20, 240, 120], 3.0, 12.0, false)
+            .unwrap()
+            .unwrap();
+        let tip: Vec<(i32, i32, f64)> = crop
+            .pixels()
+            .filter(|(_, y, d)| (40..70).contains(y) && (6.3..=8.3).contains(d))
+            .collect();
+        assert!(tip.len() >= 100, "{} tip pixels", tip.len());
+        let mut ds: Vec<f64> = tip.iter().map(|p| p.2).collect();
+        ds.sort_by(f64::total_cmp);
+        let d = fit_patch_disparity(&left, &right, &tip).unwrap().unwrap();
+        eprintln!(
+            "tip: {} pixels, SGBM median {:.4} px, fitted {d:.4} px (true {d_tip})",
+            tip.len(),
+            ds[ds.len() / 2]
+        );
+        assert!((d - d_tip).abs() < 0.03, "fitted {d} px, true {d_tip}");
+        assert_eq!(
+            fit_patch_disparity(&left, &right, &tip[..40]).unwrap(),
+            None
+        );
     }
 
     /// A random texture pair with a block at disparity 12 in front of a background at disparity 5:

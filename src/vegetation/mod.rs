@@ -299,6 +299,14 @@ fn to_gray(img: &Mat) -> Result<Mat, VegetationError> {
     Ok(g)
 }
 
+/// A crown top's fitted disparity is kept when its range lies within these multiples of the crown radius
+/// in front of / behind the estimated trunk axis (crown range + 2/3 r). Measured on the simulator's
+/// sightings (docs/vegetation.md, session 12): the true tops lie 1.75 r in front to 0.2 r behind it
+/// (the 2/3 r correction overshoots for conifers); the one fit that matched the background lay 2.2 r
+/// behind.
+const TOP_FIT_FRONT_R: f64 = 2.5;
+const TOP_FIT_BACK_R: f64 = 1.0;
+
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
@@ -779,6 +787,11 @@ impl VegetationStage {
             }
             // The top's range: the disparities of the crown's own top rows (the apex of a cone, the
             // silhouette of a crown seen from above lie there); the trunk-axis range when too few.
+            let z_axis = fb / d_axis.max(1e-6);
+            let on_axis = |d: f64| {
+                let z = fb / d.max(1e-6);
+                z >= z_axis - TOP_FIT_FRONT_R * r_crown && z <= z_axis + TOP_FIT_BACK_R * r_crown
+            };
             let d_top = top_px
                 .and_then(|(_, y_top)| {
                     let y_end = y_top + (0.08 * bh).max(5.0);
@@ -795,11 +808,28 @@ impl VegetationStage {
                         return Some(median(&mut ds));
                     }
                     if let Some(c) = &dense {
-                        ds.extend(
-                            c.pixels()
-                                .filter(|(x, y, d)| in_band(*d) && in_top(*x as f64, *y as f64))
-                                .map(|(_, _, d)| d),
-                        );
+                        let top_px: Vec<(i32, i32, f64)> = c
+                            .pixels()
+                            .filter(|(x, y, d)| in_band(*d) && in_top(*x as f64, *y as f64))
+                            .collect();
+                        // SGBM's values, fitted to the images as one disparity (its median locks
+                        // to whole and half pixels: metres of range at 100 m).
+                        if self.cfg.trees.top_depth_from_top_rows && self.cfg.trees.top_depth_fit {
+                            match dense::fit_patch_disparity(&lg, &rg, &top_px) {
+                                // The apex is on the trunk axis: a fit metres behind it (or far in
+                                // front of the crown) matched the background behind the crown's tip.
+                                Ok(Some(d)) if on_axis(d) => return Some(d),
+                                Ok(Some(d)) => tracing::debug!(
+                                    frame = inp.index,
+                                    tree = ?b.truth_id,
+                                    d_fit = d,
+                                    "crown top fit off the trunk axis: kept the median"
+                                ),
+                                Ok(None) => {}
+                                Err(e) => tracing::debug!(error = %e, "crown top fit failed"),
+                            }
+                        }
+                        ds.extend(top_px.iter().map(|q| q.2));
                     }
                     (ds.len() >= 10 && self.cfg.trees.top_depth_from_top_rows)
                         .then(|| median(&mut ds))

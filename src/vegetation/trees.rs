@@ -242,6 +242,9 @@ pub struct TreeConfig {
     /// but, through the crown masks of the ground under the wires, moved seed 7's conductor ground
     /// (phase 4: +1.24 → +1.57 m, tests/eval_clearance.rs's bound is a median below 1.5 m).
     pub top_depth_features_first: bool,
+    /// The top rows' dense pixels' disparity fitted to the images as one value
+    /// (`dense::fit_patch_disparity`) instead of their median (kept when the fit fails).
+    pub top_depth_fit: bool,
     /// With dense disparities: look for the crown's silhouette top above the highest feature, up to
     /// `dense_top_pad` of the box height above the box.
     pub dense_top: bool,
@@ -274,6 +277,7 @@ impl Default for TreeConfig {
             axis_depth_correction: true,
             top_depth_from_top_rows: true,
             top_depth_features_first: false,
+            top_depth_fit: true,
             dense_top: false,
             dense_top_pad: 0.0,
             min_excess_green: 0.055,
