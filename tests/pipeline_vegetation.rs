@@ -218,7 +218,7 @@ fn vegetation_stage_journals_spans_and_a_clearance_and_the_report_lists_them() {
 }
 
 #[test]
-fn a_slow_vegetation_stage_takes_the_newest_pairs_and_costs_the_insulator_path_nothing() {
+fn a_slow_vegetation_stage_drops_pairs_and_costs_the_insulator_path_nothing() {
     let dir = flight();
     let tmp = tempfile::tempdir().unwrap();
     let run = |name: &str, veg: bool, slow_ms: u64| {
@@ -244,7 +244,7 @@ fn a_slow_vegetation_stage_takes_the_newest_pairs_and_costs_the_insulator_path_n
     assert_eq!(slow.detections, off.detections);
     assert_eq!(slow.sightings, off.sightings);
     let v = slow.vegetation.as_ref().unwrap();
-    // Every pair is accounted for once: processed by the stage, or replaced by a newer one at its link.
+    // Every pair is accounted for once: processed by the stage, or dropped (oldest first) at its queue.
     assert_eq!(v.frames + v.dropped + v.no_pose + v.failed, 20, "{v:?}");
     assert!(v.frames >= 1, "{v:?}");
     assert!(

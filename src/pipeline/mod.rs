@@ -296,7 +296,7 @@ pub struct PipelineConfig {
     /// Sightings beyond this range are not journalled (stereo error grows with range²).
     pub max_range_m: f64,
     pub association: Association,
-    /// The vegetation/line stage (its own thread, latest-only input); `None` = off.
+    /// The vegetation/line stage (its own thread, a short drop-oldest input queue); `None` = off.
     pub vegetation: Option<VegetationSetup>,
 }
 
@@ -1132,7 +1132,7 @@ impl Pipeline {
                 stop.load(Ordering::Acquire)
             })?
         };
-        // The vegetation stage: fed the newest rectified pair only, results on their own unbounded channel.
+        // The vegetation stage: fed by a short drop-oldest queue, results on their own unbounded channel.
         let (veg_link, veg_rx, h_veg, veg_state) = match config.vegetation.clone() {
             Some(setup) => {
                 let (l, r) = vegetation::link(setup.lossless);

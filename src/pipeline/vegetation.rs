@@ -1,19 +1,22 @@
 //! The vegetation/line stage as a pipeline thread.
 //!
 //! ```text
-//! depth ─[veg link: latest only, depth 1, drop-oldest]→ vegetation (VegetationStage::process)
+//! depth ─[veg link: VEG_QUEUE_PAIRS deep, drop-oldest]→ vegetation (VegetationStage::process)
 //!                                                         ─[events, unbounded]→ output (sinks)
 //! ```
 //!
-//! Owns: the stage thread, its latest-only input, its counters, the tree-box source choice (the CNN of
+//! Owns: the stage thread, its drop-oldest input queue, its counters, the tree-box source choice (the CNN of
 //! `crate::trees` when model and runtime load, else lines only, said once), the ground frame anchored at
 //! the first pose, and [`VegetationView`] — the stage's 3-D spans and trees projected into a newer frame
 //! for the overlay. Must not touch the vegetation algorithm (`crate::vegetation` is called as it is) or the
 //! tree network (`crate::trees`).
 //!
-//! The stage runs far slower than the insulator path (seconds per pair), so it always takes the newest
-//! rectified pair and drops the one it had not started, whatever the run's drop policy: a lossless replay
-//! still never waits on it.
+//! The stage runs slower than the insulator path (0.1–1 s per pair, seconds on a weak PC), so its input
+//! is a short queue that drops its oldest pair when full, whatever the run's drop policy: a lossless
+//! replay still never waits on it. The queue (not a latest-only slot) absorbs the bursts — a frame full
+//! of tree boxes costs 4× a bare one — that made it skip the very pair that would have confirmed a
+//! violating tree (seen in two consecutive pairs of the demo); under sustained overload it still keeps
+//! up by dropping, at most `VEG_QUEUE_PAIRS` pairs behind.
 
 use super::{Alarm, DepthOut, Link, TelemetrySource};
 use crate::geo::{Geodetic, MountConfig, UavPose};
@@ -160,7 +163,7 @@ pub struct VegetationEvent {
 pub struct VegetationSummary {
     /// Pairs processed by the stage.
     pub frames: u64,
-    /// Pairs it never took (the latest-only link replaced them with newer ones).
+    /// Pairs it never took (dropped, oldest first, from its full input queue).
     pub dropped: u64,
     pub failed: u64,
     pub no_pose: u64,
@@ -216,7 +219,8 @@ fn lower_priority() {
     }
 }
 
-/// The stage thread: takes the newest rectified pair, places it with the pose at its instant, processes it.
+/// The stage thread: takes the rectified pairs in order from its queue, places each with the pose at its
+/// instant, processes it.
 pub(crate) struct VegThread {
     pub setup: VegetationSetup,
     pub rig: StereoRig,
@@ -329,15 +333,20 @@ impl VegThread {
     }
 }
 
-/// The link into the vegetation stage: latest only (depth 1, drop-oldest whatever the run's policy), or
-/// blocking for a lossless evaluation ([`VegetationSetup::lossless`]).
+/// Pairs the vegetation stage's input holds before it drops the oldest: enough for a burst of slow
+/// frames (0.8–1.2 s CNN frames at 2 fps), few enough that its results lag the camera by ≤ 3 s at 2 fps
+/// (the overlay projects them into the newer frame it shows).
+pub const VEG_QUEUE_PAIRS: usize = 6;
+
+/// The link into the vegetation stage: [`VEG_QUEUE_PAIRS`] deep, dropping the oldest whatever the run's
+/// policy, or blocking for a lossless evaluation ([`VegetationSetup::lossless`]).
 pub(crate) fn link(lossless: bool) -> (Link<Arc<DepthOut>>, Receiver<Arc<DepthOut>>) {
     let policy = if lossless {
         super::DropPolicy::Block
     } else {
         super::DropPolicy::DropOldest
     };
-    Link::new(1, policy)
+    Link::new(VEG_QUEUE_PAIRS, policy)
 }
 
 /// One tree as the overlay draws it, in the frame being shown.
