@@ -61,6 +61,11 @@ fn eval_clearance_reports_the_keys_and_finds_a_violating_tree() {
     assert_eq!(v["ground"], "stereo");
     let rmse = v["tree_height_rmse_m"].as_f64().unwrap();
     assert!(rmse < 1.2, "tree height RMSE {rmse} m");
+    // The tops' altitude alone: 0.144 m RMSE when written with their range fitted to the images
+    // (`tree_top_fit`), 0.380 m at the top rows' median SGBM disparity (`--no-top-fit`).
+    assert_eq!(v["tree_top_fit"], true);
+    let top_rmse = v["tree_top_z_rmse_m"].as_f64().unwrap();
+    assert!(top_rmse < 0.3, "tree top altitude RMSE {top_rmse} m");
     // The conductors' lowest points: heights above ground 0.28 m RMSE on this recording when written
     // (0.30 m on seed 11, 0.53 m on the demo flight; 4.87 m while one track mixed phases 3 and 5 and ran
     // on across tower 1 into span 1 — the joins now keep a track one sagging parabola). Their altitude

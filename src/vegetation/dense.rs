@@ -602,6 +602,37 @@ mod tests {
     use super::*;
     use opencv::core::{Scalar, CV_8U};
 
+    /// Plane waves (kx, ky, phase, amplitude): `n` of them, wavelengths and amplitudes drawn from the
+    /// ranges, directions uniform.
+    fn random_waves(
+        rng: &mut rand_chacha::ChaCha8Rng,
+        n: usize,
+        wavelength_px: std::ops::Range<f64>,
+        amplitude: std::ops::Range<f64>,
+    ) -> Vec<(f64, f64, f64, f64)> {
+        use rand::Rng;
+        (0..n)
+            .map(|_| {
+                let wl = rng.gen_range(wavelength_px.clone());
+                let th = rng.gen_range(0.0..std::f64::consts::PI);
+                let k = 2.0 * std::f64::consts::PI / wl;
+                (
+                    k * th.cos(),
+                    k * th.sin(),
+                    rng.gen_range(0.0..6.3),
+                    rng.gen_range(amplitude.clone()),
+                )
+            })
+            .collect()
+    }
+
+    /// The waves' sum at (x, y): a smooth texture the right image can be sampled from exactly.
+    fn wave_sum(ws: &[(f64, f64, f64, f64)], x: f64, y: f64) -> f64 {
+        ws.iter()
+            .map(|(kx, ky, ph, amp)| amp * (kx * x + ky * y + ph).sin())
+            .sum()
+    }
+
     /// A slanted plane seen by a pair with a gain and offset between the cameras: d = 9 + 0.004·x +
     /// 0.03·y (the vertical slope of ground seen at a grazing angle) on a band-limited random texture.
     /// The plane-refined disparities are within 0.03 px of the truth at the median (0.005 when
@@ -610,30 +641,12 @@ mod tests {
     /// mask keep SGBM's values.
     #[test]
     fn plane_refinement_recovers_a_slanted_plane() {
-        use rand::{Rng, SeedableRng};
+        use rand::SeedableRng;
         let (w, h) = (320, 200);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
         // Sum of sinusoids, wavelengths 3–24 px: smooth, so the right image can be sampled exactly.
-        let waves: Vec<(f64, f64, f64, f64)> = (0..40)
-            .map(|_| {
-                let wl = rng.gen_range(3.0..24.0);
-                let th = rng.gen_range(0.0..std::f64::consts::PI);
-                let k = 2.0 * std::f64::consts::PI / wl;
-                (
-                    k * th.cos(),
-                    k * th.sin(),
-                    rng.gen_range(0.0..6.3),
-                    rng.gen_range(4.0..12.0),
-                )
-            })
-            .collect();
-        let tex = |x: f64, y: f64| -> f64 {
-            128.0
-                + waves
-                    .iter()
-                    .map(|(kx, ky, ph, amp)| amp * (kx * x + ky * y + ph).sin())
-                    .sum::<f64>()
-        };
+        let waves = random_waves(&mut rng, 40, 3.0..24.0, 4.0..12.0);
+        let tex = |x: f64, y: f64| -> f64 { 128.0 + wave_sum(&waves, x, y) };
         let (a, b, c) = (9.0, 0.004, 0.03);
         let d_true = |x: f64, y: f64| a + b * x + c * y;
         let mut left = Mat::new_rows_cols_with_default(h, w, CV_8U, Scalar::all(0.0)).unwrap();
@@ -713,30 +726,12 @@ mod tests {
     /// 7.25, locked to a quarter pixel). Too few pixels give `None`.
     #[test]
     fn patch_fit_recovers_a_crown_tip_disparity() {
-        use rand::{Rng, SeedableRng};
+        use rand::SeedableRng;
         let (w, h) = (300, 160);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
-        let mut waves = || -> Vec<(f64, f64, f64, f64)> {
-            (0..30)
-                .map(|_| {
-                    let wl = rng.gen_range(3.0..16.0);
-                    let th = rng.gen_range(0.0..std::f64::consts::PI);
-                    let k = 2.0 * std::f64::consts::PI / wl;
-                    (
-                        k * th.cos(),
-                        k * th.sin(),
-                        rng.gen_range(0.0..6.3),
-                        rng.gen_range(3.0..10.0),
-                    )
-                })
-                .collect()
-        };
-        let (wf, wb) = (waves(), waves());
-        let tex = |ws: &[(f64, f64, f64, f64)], x: f64, y: f64| -> f64 {
-            ws.iter()
-                .map(|(kx, ky, ph, amp)| amp * (kx * x + ky * y + ph).sin())
-                .sum::<f64>()
-        };
+        let wf = random_waves(&mut rng, 30, 3.0..16.0, 3.0..10.0);
+        let wb = random_waves(&mut rng, 30, 3.0..16.0, 3.0..10.0);
+        let tex = wave_sum;
         let (d_tip, d_bg) = (7.3, 4.8);
         // The wedge: apex at (180, 40), half-width 0.45 px per row below it.
         let in_tip = |x: f64, y: f64| y >= 40.0 && (x - 180.0).abs() <= 0.45 * (y - 40.0);

@@ -826,7 +826,7 @@ impl VegetationStage {
                                     "crown top fit off the trunk axis: kept the median"
                                 ),
                                 Ok(None) => {}
-                                Err(e) => tracing::debug!(error = %e, "crown top fit failed"),
+                                Err(e) => tracing::warn!(error = %e, "crown top fit failed; kept the median"),
                             }
                         }
                         ds.extend(top_px.iter().map(|q| q.2));
