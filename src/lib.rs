@@ -12,6 +12,7 @@ pub mod detect;
 pub mod eval;
 pub mod fieldcal;
 pub mod geo;
+pub mod hash;
 pub mod journal;
 pub mod lines;
 pub mod overlay;

@@ -13,6 +13,7 @@
 
 use super::geom::{Material, Shape};
 use super::scene::{ObjectKind, World};
+use crate::hash::splitmix64;
 use nalgebra::{Point3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -320,13 +321,6 @@ pub struct TreeSurf {
     pub shininess: f64,
 }
 
-fn splitmix(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
 fn unit(h: u64, shift: u32) -> f64 {
     ((h >> shift) & 0x1F_FFFF) as f64 / 0x20_0000 as f64
 }
@@ -350,7 +344,7 @@ fn cellular(p: &V3, salt: u64) -> Cell {
     for dz in -1..=1i64 {
         for dy in -1..=1i64 {
             for dx in -1..=1i64 {
-                let h = splitmix(
+                let h = splitmix64(
                     salt ^ ((ix + dx) as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
                         ^ ((iy + dy) as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
                         ^ ((iz + dz) as u64).wrapping_mul(0x1656_67B1_9E37_79F9),

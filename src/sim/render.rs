@@ -7,6 +7,7 @@
 use super::geom::{Hit, Material, Ray, TileObjects};
 use super::ground::GroundBounds;
 use super::scene::{World, OBJ_SKY, OBJ_TERRAIN};
+use crate::hash::splitmix64;
 use crate::stereo::CameraIntrinsics;
 use nalgebra::{Matrix3, Point2, Point3, Vector3};
 use rand::{Rng, SeedableRng};
@@ -627,13 +628,6 @@ fn gauss_table() -> &'static [f32] {
             })
             .collect()
     })
-}
-
-fn splitmix64(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
 }
 
 /// The sensor model's per-shot constants: vignetting, gain and white balance, sRGB encoding, noise and

@@ -400,16 +400,19 @@ pub fn fit_patch_disparity(
     let Some(buf) = PairBuffers::new(left_gray, right_gray, [x0, y0, x1, y1], d_max + 1.0)? else {
         return Ok(None);
     };
-    let mut ds: Vec<f64> = px.iter().map(|p| p.2).collect();
-    ds.sort_by(f64::total_cmp);
-    let d0 = ds[ds.len() / 2];
+    // Fronto-parallel: a plane whose normal is the optical axis has a constant disparity.
+    let facing_camera = GroundShape {
+        normal_rect: [0.0, 0.0, 1.0],
+        cx_px: 0.0,
+        cy_px: 0.0,
+        f_px: 1.0,
+    };
     let (cx, cy) = (0.5 * (x0 + x1) as f64, 0.5 * (y0 + y1) as f64);
-    Ok(fit_tile::<3>(
+    Ok(fit_disparity_plane(
         px,
         cx,
         cy,
-        d0,
-        Some([0.0, 0.0]),
+        Some(facing_camera),
         |x, y| buf.left(x, y),
         |x, y| buf.right(x, y),
     )

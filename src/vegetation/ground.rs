@@ -13,6 +13,7 @@
 
 use super::VegetationError;
 use crate::geo::{self, Geodetic, LocalFrame, MountConfig, UavPose};
+use crate::hash::splitmix64;
 use crate::stereo::StereoRig;
 use nalgebra::{Matrix3, Point3, Vector3};
 
@@ -498,14 +499,6 @@ impl GroundModel {
             }
         }
     }
-}
-
-/// SplitMix64's finaliser: a well-mixed 64-bit hash.
-fn splitmix64(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
 }
 
 /// The centre of the most populated height window `band_m` wide (`zs` sorted ascending, not empty);

@@ -808,14 +808,14 @@ impl VegetationStage {
                         return Some(median(&mut ds));
                     }
                     if let Some(c) = &dense {
-                        let top_px: Vec<(i32, i32, f64)> = c
+                        let top_rows: Vec<(i32, i32, f64)> = c
                             .pixels()
                             .filter(|(x, y, d)| in_band(*d) && in_top(*x as f64, *y as f64))
                             .collect();
                         // SGBM's values, fitted to the images as one disparity (its median locks
                         // to whole and half pixels: metres of range at 100 m).
                         if self.cfg.trees.top_depth_from_top_rows && self.cfg.trees.top_depth_fit {
-                            match dense::fit_patch_disparity(&lg, &rg, &top_px) {
+                            match dense::fit_patch_disparity(&lg, &rg, &top_rows) {
                                 // The apex is on the trunk axis: a fit metres behind it (or far in
                                 // front of the crown) matched the background behind the crown's tip.
                                 Ok(Some(d)) if on_axis(d) => return Some(d),
@@ -823,13 +823,15 @@ impl VegetationStage {
                                     frame = inp.index,
                                     tree = ?b.truth_id,
                                     d_fit = d,
-                                    "crown top fit off the trunk axis: kept the median"
+                                    "crown top fit off the trunk axis: not used"
                                 ),
                                 Ok(None) => {}
-                                Err(e) => tracing::warn!(error = %e, "crown top fit failed; kept the median"),
+                                Err(e) => {
+                                    tracing::warn!(error = %e, "crown top fit failed: not used")
+                                }
                             }
                         }
-                        ds.extend(top_px.iter().map(|q| q.2));
+                        ds.extend(top_rows.iter().map(|q| q.2));
                     }
                     (ds.len() >= 10 && self.cfg.trees.top_depth_from_top_rows)
                         .then(|| median(&mut ds))
