@@ -69,10 +69,11 @@ fn vegetation_line(s: &RunSummary) -> String {
     match &s.vegetation {
         None => "  vegetation: off".into(),
         Some(v) => format!(
-            "  vegetation: {} pairs processed ({} skipped for newer ones, {} without pose, {} failed), p50 {:.0} ms; \
-             tree boxes: {}; {} spans, {} trees, {} clearances ({} violations), {} alarms",
+            "  vegetation: {} pairs processed ({} skipped for newer ones, {} taken back to confirm a tree, {} without pose, \
+             {} failed), p50 {:.0} ms; tree boxes: {}; {} spans, {} trees, {} clearances ({} violations), {} alarms",
             v.frames,
             v.dropped,
+            v.held,
             v.no_pose,
             v.failed,
             v.p50_ms,

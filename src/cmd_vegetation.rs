@@ -44,6 +44,11 @@ pub struct EvalClearanceArgs {
     /// disparity fitted to the images (for comparison; docs/vegetation.md, session 12).
     #[arg(long)]
     no_top_fit: bool,
+    /// The smallest height (m) a tree box spans at its crown's range: nearer features are taken to lie
+    /// on a wire or insulator in front of the tree (0: off, for comparison; docs/vegetation.md,
+    /// session 13).
+    #[arg(long, default_value_t = 2.0)]
+    min_tree_box_m: f64,
     /// The flight's scene file, if the manifest's path does not resolve from here.
     #[arg(long)]
     scene: Option<PathBuf>,
@@ -108,6 +113,7 @@ pub fn eval_clearance(a: EvalClearanceArgs) -> Result<()> {
         plane_refine: !a.no_plane_refine,
         plane_shape: !a.free_plane_slopes,
         top_fit: !a.no_top_fit,
+        min_box_height_m: a.min_tree_box_m,
         scene: a.scene.clone(),
         max_range_m: a.max_range_m,
         features: parse_features(&a.features)?,

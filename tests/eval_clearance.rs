@@ -168,6 +168,17 @@ fn eval_clearance_reports_the_keys_and_finds_a_violating_tree() {
             assert_ne!(u["severity"], "violation", "{u}");
         }
     }
+    // Nor any warning: the CNN's boxes on trees that a conductor crosses (their features on the wire,
+    // 6–8 m from the camera) and on trees beyond the search's reach (a dense crown at its smallest
+    // disparity) put three "trees" beside the wires before the two rules, one of them a warning.
+    assert_eq!(v["tree_min_box_height_m"], 2.0);
+    let warned: Vec<&serde_json::Value> = v["unmatched_trees"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|u| u["severity"] == "warning" || u["severity"] == "violation")
+        .collect();
+    assert!(warned.is_empty(), "{warned:?}");
     let o = Command::new(env!("CARGO_BIN_EXE_linescout"))
         .current_dir(root)
         .args([

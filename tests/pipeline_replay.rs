@@ -7,7 +7,7 @@ mod sim_common;
 use linescout::capture::Pace;
 use linescout::journal::{self, Record};
 use linescout::pipeline::replay::{replay, ReplayOptions};
-use linescout::pipeline::{DropPolicy, Link};
+use linescout::pipeline::{DropPolicy, Link, SuccessorHold};
 use linescout::sim::{record, RecordOptions};
 use opencv::imgcodecs;
 use opencv::prelude::*;
@@ -357,4 +357,33 @@ fn landing_in_telemetry_writes_the_report_once() {
         "one FlightEnd, at the landing"
     );
     assert!(run.join("report").join("report.html").exists());
+}
+
+#[test]
+fn a_successor_hold_keeps_the_pair_after_the_one_in_work() {
+    let hold = std::sync::Arc::new(SuccessorHold::<u32>::default());
+    let (link, rx) = Link::<u32>::new(2, DropPolicy::DropOldest);
+    let link = link.with_hold(hold.clone());
+    // The consumer takes 0 and works on it; 1..=4 arrive meanwhile: 1 and 2 are dropped, and 1 — the
+    // oldest waiting, 0's successor — is the one kept.
+    assert!(link.send(0));
+    assert_eq!(rx.recv().unwrap(), 0);
+    hold.started();
+    for v in 1..=4 {
+        assert!(link.send(v));
+    }
+    assert_eq!(link.dropped().load(Ordering::Relaxed), 2);
+    assert_eq!(hold.take(), Some(1));
+    assert_eq!(hold.take(), None, "one item, taken once");
+    // The consumer goes on with 3 (1 was not needed); 5 and 6 arrive: 4 (3's successor) is kept, not 5.
+    assert_eq!(rx.recv().unwrap(), 3);
+    hold.started();
+    assert!(link.send(5));
+    assert!(link.send(6));
+    assert_eq!(hold.take(), Some(4));
+    // Without a new start, later drops keep nothing more: what is kept is always a successor.
+    assert!(link.send(7));
+    assert_eq!(hold.take(), None);
+    let rest: Vec<u32> = rx.try_iter().collect();
+    assert_eq!(rest, vec![6, 7]);
 }

@@ -80,6 +80,9 @@ pub struct ClearanceOptions {
     /// [`TreeConfig::top_depth_fit`](crate::vegetation::trees::TreeConfig::top_depth_fit) (on by
     /// default; off: the top rows' median SGBM disparity).
     pub top_fit: bool,
+    /// [`TreeConfig::min_box_height_m`](crate::vegetation::trees::TreeConfig::min_box_height_m)
+    /// (2 m by default; 0: off).
+    pub min_box_height_m: f64,
 }
 
 impl Default for ClearanceOptions {
@@ -103,6 +106,7 @@ impl Default for ClearanceOptions {
             plane_refine: true,
             plane_shape: true,
             top_fit: true,
+            min_box_height_m: crate::vegetation::trees::TreeConfig::default().min_box_height_m,
         }
     }
 }
@@ -202,6 +206,8 @@ pub struct ClearanceEval {
     pub ground_plane_shape: bool,
     /// Whether the tree tops' disparities were fitted to the images (`top_fit`).
     pub tree_top_fit: bool,
+    /// The smallest height (m) a tree box spans at its crown's range (`min_box_height_m`; 0: off).
+    pub tree_min_box_height_m: f64,
     pub frames: usize,
     pub frames_without_pose: usize,
     /// Trees measured (matched to a true tree).
@@ -594,6 +600,7 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
     cfg.ground_plane_refine = opt.plane_refine;
     cfg.ground_plane_shape = opt.plane_shape;
     cfg.trees.top_depth_fit = opt.top_fit;
+    cfg.trees.min_box_height_m = opt.min_box_height_m;
     cfg.max_range_m = opt.max_range_m;
     cfg.trees.feature_region = opt.features;
     cfg.line_altitude_m = Some(origin.alt_m);
@@ -965,6 +972,7 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
         ground_plane_refine: opt.plane_refine,
         ground_plane_shape: opt.plane_shape,
         tree_top_fit: opt.top_fit,
+        tree_min_box_height_m: opt.min_box_height_m,
         frames: n_frames,
         frames_without_pose: no_pose,
         trees: measured.len(),

@@ -94,6 +94,55 @@ pub struct Link<T> {
     rx_oldest: Receiver<T>,
     policy: DropPolicy,
     dropped: Arc<AtomicU64>,
+    hold: Option<Arc<SuccessorHold<T>>>,
+}
+
+/// A one-item side slot beside a drop-oldest [`Link`]: the first item the link drops after its consumer
+/// started one is the oldest waiting, the successor of the item in work, and is kept here instead of
+/// lost, so a consumer whose result needs the very next item (the vegetation stage confirming a tree
+/// seen in one pair) can still take it. Lock-free: a one-place channel and two counters. A drop in the
+/// instant between the consumer's receive and its [`Self::started`] counts for the item before (then
+/// nothing is kept for this one; the consumer's index check rejects what is there).
+pub struct SuccessorHold<T> {
+    started: AtomicU64,
+    kept_at: AtomicU64,
+    tx: Sender<T>,
+    rx: Receiver<T>,
+}
+
+impl<T> Default for SuccessorHold<T> {
+    fn default() -> Self {
+        let (tx, rx) = crossbeam_channel::bounded(1);
+        Self {
+            started: AtomicU64::new(0),
+            kept_at: AtomicU64::new(u64::MAX),
+            tx,
+            rx,
+        }
+    }
+}
+
+impl<T> SuccessorHold<T> {
+    /// The consumer starts work on an item.
+    pub fn started(&self) {
+        self.started.fetch_add(1, Ordering::AcqRel);
+    }
+
+    /// The sender drops `v`: kept when it is the first drop since the consumer's latest start (it
+    /// replaces an older one not taken).
+    fn offer(&self, v: T) {
+        let s = self.started.load(Ordering::Acquire);
+        if self.kept_at.swap(s, Ordering::AcqRel) == s {
+            return;
+        }
+        let _ = self.rx.try_recv();
+        let _ = self.tx.try_send(v);
+    }
+
+    /// The kept item, if any (it may be older than what the consumer just finished: check).
+    pub fn take(&self) -> Option<T> {
+        self.rx.try_recv().ok()
+    }
 }
 
 impl<T> Link<T> {
@@ -105,9 +154,16 @@ impl<T> Link<T> {
                 rx_oldest: rx.clone(),
                 policy,
                 dropped: Arc::new(AtomicU64::new(0)),
+                hold: None,
             },
             rx,
         )
+    }
+
+    /// Keep the successor of the consumer's item in `hold` when the link drops it.
+    pub fn with_hold(mut self, hold: Arc<SuccessorHold<T>>) -> Self {
+        self.hold = Some(hold);
+        self
     }
 
     /// Send `v`; never blocks under `DropOldest`. Returns false once the receiving stage is gone.
@@ -119,8 +175,11 @@ impl<T> Link<T> {
             match self.tx.try_send(v) {
                 Ok(()) => return true,
                 Err(TrySendError::Full(back)) => {
-                    if self.rx_oldest.try_recv().is_ok() {
+                    if let Ok(old) = self.rx_oldest.try_recv() {
                         self.dropped.fetch_add(1, Ordering::Relaxed);
+                        if let Some(h) = &self.hold {
+                            h.offer(old);
+                        }
                     }
                     v = back;
                 }
@@ -991,7 +1050,8 @@ impl Output {
                 s.frames = v.counters.done.load(Ordering::Relaxed);
                 s.failed = v.counters.failed.load(Ordering::Relaxed);
                 s.no_pose = v.counters.no_pose.load(Ordering::Relaxed);
-                s.dropped = v.dropped.load(Ordering::Relaxed);
+                s.held = v.counters.held.load(Ordering::Relaxed);
+                s.dropped = v.dropped.load(Ordering::Relaxed).saturating_sub(s.held);
                 s.p50_ms = p.p50_ms;
                 s.mean_ms = p.mean_ms;
                 s
@@ -1135,7 +1195,7 @@ impl Pipeline {
         // The vegetation stage: fed by a short drop-oldest queue, results on their own unbounded channel.
         let (veg_link, veg_rx, h_veg, veg_state) = match config.vegetation.clone() {
             Some(setup) => {
-                let (l, r) = vegetation::link(setup.lossless);
+                let (l, r, hold) = vegetation::link(setup.lossless);
                 let counters = Arc::new(vegetation::VegetationCounters::default());
                 let (tx, rx) = crossbeam_channel::unbounded::<VegetationEvent>();
                 let state = VegState {
@@ -1155,6 +1215,7 @@ impl Pipeline {
                     telemetry: stages.telemetry.clone(),
                     counters,
                     stop: stop.clone(),
+                    hold,
                 };
                 let h = spawn("vegetation", move || th.run(r, tx))?;
                 (Some(l), rx, Some(h), Some(state))

@@ -18,7 +18,7 @@
 //! violating tree (seen in two consecutive pairs of the demo); under sustained overload it still keeps
 //! up by dropping, at most `VEG_QUEUE_PAIRS` pairs behind.
 
-use super::{Alarm, DepthOut, Link, TelemetrySource};
+use super::{Alarm, DepthOut, Link, SuccessorHold, TelemetrySource};
 use crate::geo::{Geodetic, MountConfig, UavPose};
 use crate::journal::Sighting;
 use crate::stereo::StereoRig;
@@ -146,6 +146,8 @@ pub struct VegetationCounters {
     pub failed: AtomicU64,
     /// Pairs without a pose at their instant (not processed: a pair needs its place in the ground frame).
     pub no_pose: AtomicU64,
+    /// Dropped pairs taken back from the link's hold to confirm a tree seen in the pair before.
+    pub held: AtomicU64,
     pub last_us: AtomicU64,
     pub sum_us: AtomicU64,
 }
@@ -165,6 +167,9 @@ pub struct VegetationSummary {
     pub frames: u64,
     /// Pairs it never took (dropped, oldest first, from its full input queue).
     pub dropped: u64,
+    /// Pairs dropped from the queue but then processed: the pair right after one that saw a tree
+    /// within the warning band once (its confirmation).
+    pub held: u64,
     pub failed: u64,
     pub no_pose: u64,
     pub tree_boxes: String,
@@ -229,6 +234,8 @@ pub(crate) struct VegThread {
     pub counters: Arc<VegetationCounters>,
     /// After a stop the stage starts no new pair (it may hold one for seconds).
     pub stop: Arc<AtomicBool>,
+    /// The successor of the pair in work when the link dropped it.
+    pub hold: Arc<PairHold>,
 }
 
 impl VegThread {
@@ -237,7 +244,16 @@ impl VegThread {
         let mut lat = Vec::new();
         let mut boxes = Some(tree_boxes(&self.setup.boxes));
         let mut stage: Option<VegetationStage> = None;
-        for d in rx {
+        let mut next: Option<Arc<DepthOut>> = None;
+        loop {
+            let d = match next.take() {
+                Some(d) => d,
+                None => match rx.recv() {
+                    Ok(d) => d,
+                    Err(_) => break,
+                },
+            };
+            self.hold.started();
             if self.stop.load(Ordering::Acquire) {
                 continue;
             }
@@ -311,6 +327,19 @@ impl VegThread {
                     c.done.fetch_add(1, Ordering::Relaxed);
                     c.last_us.store((ms * 1e3) as u64, Ordering::Relaxed);
                     c.sum_us.fetch_add((ms * 1e3) as u64, Ordering::Relaxed);
+                    // A tree seen once within the warning band needs another sighting: the pair
+                    // right after this one, if the link dropped it meanwhile, comes next (the demo's
+                    // violating tree is in two consecutive pairs; under load the second was lost).
+                    let kept = self.hold.take().filter(|k| k.cap.frame.index > f.index);
+                    if let Some(k) = kept.filter(|_| confirmation_pending(&out)) {
+                        c.held.fetch_add(1, Ordering::Relaxed);
+                        tracing::debug!(
+                            frame = f.index,
+                            next = k.cap.frame.index,
+                            "vegetation: the dropped next pair is taken back to confirm a tree"
+                        );
+                        next = Some(k);
+                    }
                     let ev = VegetationEvent {
                         out: Arc::new(out),
                         frame: *st.ground_frame(),
@@ -340,13 +369,29 @@ pub const VEG_QUEUE_PAIRS: usize = 6;
 
 /// The link into the vegetation stage: [`VEG_QUEUE_PAIRS`] deep, dropping the oldest whatever the run's
 /// policy, or blocking for a lossless evaluation ([`VegetationSetup::lossless`]).
-pub(crate) fn link(lossless: bool) -> (Link<Arc<DepthOut>>, Receiver<Arc<DepthOut>>) {
+/// Dropping, it keeps the successor of the pair in work ([`SuccessorHold`]).
+pub(crate) fn link(
+    lossless: bool,
+) -> (Link<Arc<DepthOut>>, Receiver<Arc<DepthOut>>, Arc<PairHold>) {
     let policy = if lossless {
         super::DropPolicy::Block
     } else {
         super::DropPolicy::DropOldest
     };
-    Link::new(VEG_QUEUE_PAIRS, policy)
+    let hold = Arc::new(PairHold::default());
+    let (l, r) = Link::new(VEG_QUEUE_PAIRS, policy);
+    (l.with_hold(hold.clone()), r, hold)
+}
+
+/// The vegetation link's kept successor pair.
+pub(crate) type PairHold = SuccessorHold<Arc<DepthOut>>;
+
+/// Whether this pair leaves a tree seen within the warning band that another sighting must confirm
+/// (an unconfirmed warning or violation among the trees it saw).
+fn confirmation_pending(out: &VegetationOut) -> bool {
+    out.clearances.iter().any(|c| {
+        !c.confirmed && c.severity >= ClearanceSeverity::Warning && out.trees_seen.contains(&c.tree)
+    })
 }
 
 /// One tree as the overlay draws it, in the frame being shown.

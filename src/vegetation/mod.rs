@@ -652,10 +652,30 @@ impl VegetationStage {
                 self.log_box(inp.index, b, "cut by the image border");
                 continue;
             }
-            let px = &in_box[k];
             let (bw, bh) = (b.rect_px[2] - b.rect_px[0], b.rect_px[3] - b.rect_px[1]);
+            // The nearest depth at which the box still spans a tree (`min_box_height_m`): features
+            // nearer lie on something in front of it. The veg flight's CNN boxes on trees that a
+            // conductor 6–20 m from the camera crosses had their crowns at the wire's depth: boxes
+            // spanning 0.6–1.9 m, "trees" in the air beside it (the oracle boxes span 4.4 m and more).
+            let min_h_m = self.cfg.trees.min_box_height_m;
+            let d_max_box = if min_h_m > 0.0 {
+                bh * self.rig.baseline_m() / min_h_m
+            } else {
+                f64::INFINITY
+            };
+            let px_all = &in_box[k];
+            let px: Vec<[f64; 3]> = px_all
+                .iter()
+                .filter(|q| q[2] <= d_max_box)
+                .copied()
+                .collect();
+            if px.len() < px_all.len() {
+                tracing::debug!(frame = inp.index, tree = ?b.truth_id, dropped = px_all.len() - px.len(), kept = px.len(), d_max_box, "tree box: features too near for a tree of its size dropped");
+            }
+            let px = &px;
             // Dense disparity over the tree's region, searched around the features' depth, or where they
             // are too few, over the depths at which a 3–40 m tree fills the box's height.
+            let mut dense_d_min = f64::NAN;
             let dense = if self.cfg.dense {
                 let (s_lo, s_hi) = if px.len() >= 3 {
                     let mut ds: Vec<f64> = px.iter().map(|q| q[2]).collect();
@@ -667,7 +687,9 @@ impl VegetationStage {
                         bh * self.rig.baseline_m() / 3.0,
                     )
                 };
-                let (s_lo, s_hi) = (s_lo.max(d_range.0), s_hi.min(d_range.1));
+                let (s_lo, s_hi) = (s_lo.max(d_range.0), s_hi.min(d_range.1).min(d_max_box));
+                // SGBM's smallest disparity (`dense_disparity` searches from its floor).
+                dense_d_min = s_lo.floor();
                 dense::dense_disparity(
                     &lg,
                     &rg,
@@ -715,6 +737,15 @@ impl VegetationStage {
                 self.log_box(inp.index, b, "too few matches");
                 continue;
             };
+            // SGBM gives its smallest disparity to whatever lies farther than its search reaches: a
+            // dense crown there is beyond the search (the far end of `max_range_m`, or the features'
+            // depth band), not at it (the veg flight's CNN boxes on trees 130 m away became 5.6 m
+            // "trees" at 120 m, one of them a false violation beside a conductor).
+            if crown_src == "dense" && d_crown < dense_d_min + 0.5 {
+                tracing::debug!(frame = inp.index, tree = ?b.truth_id, d_crown, dense_d_min, "tree box: its dense crown lies at the search's far end (farther than searched)");
+                self.log_box(inp.index, b, "beyond the search range");
+                continue;
+            }
             // The matched points lie on the crown's near surface; the top (apex) and the foot are on the
             // trunk axis, about 2/3 of the crown radius farther (the mean depth of a sphere's visible
             // hemisphere is 2r/3 in front of its centre). r from the box width at the crown's range.

@@ -259,6 +259,10 @@ pub struct TreeConfig {
     /// A box whose bottom lies within this share of its height above the image bottom is taken as cut
     /// there (its foot is not measured).
     pub cut_margin: f64,
+    /// A tree box spans at least this height (m) at its crown's range: features nearer than that lie on
+    /// something in front of the tree (a conductor or insulator crossing it) and are not the crown's;
+    /// the dense search assumes trees of this height and more as well. 0 turns the test off.
+    pub min_box_height_m: f64,
 }
 
 impl Default for TreeConfig {
@@ -283,6 +287,7 @@ impl Default for TreeConfig {
             min_excess_green: 0.055,
             excess_green_quantile: 0.5,
             cut_margin: 0.12,
+            min_box_height_m: 2.0,
         }
     }
 }
