@@ -16,7 +16,8 @@
 //! replay still never waits on it. The queue (not a latest-only slot) absorbs the bursts — a frame full
 //! of tree boxes costs 4× a bare one — that made it skip the very pair that would have confirmed a
 //! violating tree (seen in two consecutive pairs of the demo); under sustained overload it still keeps
-//! up by dropping, at most `VEG_QUEUE_PAIRS` pairs behind.
+//! up by dropping, at most `VEG_QUEUE_PAIRS` pairs behind. The pair right after the one in work is kept
+//! aside when dropped, and taken back when that one saw a tree that another sighting must confirm.
 
 use super::{Alarm, DepthOut, Link, SuccessorHold, TelemetrySource};
 use crate::geo::{Geodetic, MountConfig, UavPose};
