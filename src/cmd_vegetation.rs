@@ -49,6 +49,14 @@ pub struct EvalClearanceArgs {
     /// session 13).
     #[arg(long, default_value_t = 2.0)]
     min_tree_box_m: f64,
+    /// Let a tree's top rise above its highest feature to the crown's silhouette in the dense
+    /// disparities (off by default; docs/vegetation.md, sessions 12–13).
+    #[arg(long)]
+    dense_top: bool,
+    /// With `--dense-top`: add the crown's dense pixels to the clearance's crown points (session 12's
+    /// behaviour; off by default).
+    #[arg(long)]
+    dense_crown_points: bool,
     /// The flight's scene file, if the manifest's path does not resolve from here.
     #[arg(long)]
     scene: Option<PathBuf>,
@@ -114,6 +122,8 @@ pub fn eval_clearance(a: EvalClearanceArgs) -> Result<()> {
         plane_shape: !a.free_plane_slopes,
         top_fit: !a.no_top_fit,
         min_box_height_m: a.min_tree_box_m,
+        dense_top: a.dense_top,
+        dense_crown_points: a.dense_crown_points,
         scene: a.scene.clone(),
         max_range_m: a.max_range_m,
         features: parse_features(&a.features)?,

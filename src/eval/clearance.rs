@@ -83,6 +83,10 @@ pub struct ClearanceOptions {
     /// [`TreeConfig::min_box_height_m`](crate::vegetation::trees::TreeConfig::min_box_height_m)
     /// (2 m by default; 0: off).
     pub min_box_height_m: f64,
+    /// [`TreeConfig::dense_top`](crate::vegetation::trees::TreeConfig::dense_top) (off by default).
+    pub dense_top: bool,
+    /// [`TreeConfig::dense_crown_points`](crate::vegetation::trees::TreeConfig::dense_crown_points).
+    pub dense_crown_points: bool,
 }
 
 impl Default for ClearanceOptions {
@@ -107,6 +111,8 @@ impl Default for ClearanceOptions {
             plane_shape: true,
             top_fit: true,
             min_box_height_m: crate::vegetation::trees::TreeConfig::default().min_box_height_m,
+            dense_top: crate::vegetation::trees::TreeConfig::default().dense_top,
+            dense_crown_points: crate::vegetation::trees::TreeConfig::default().dense_crown_points,
         }
     }
 }
@@ -208,6 +214,8 @@ pub struct ClearanceEval {
     pub tree_top_fit: bool,
     /// The smallest height (m) a tree box spans at its crown's range (`min_box_height_m`; 0: off).
     pub tree_min_box_height_m: f64,
+    /// Whether the tops could rise to the crown's dense silhouette (`dense_top`).
+    pub tree_dense_top: bool,
     pub frames: usize,
     pub frames_without_pose: usize,
     /// Trees measured (matched to a true tree).
@@ -601,6 +609,8 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
     cfg.ground_plane_shape = opt.plane_shape;
     cfg.trees.top_depth_fit = opt.top_fit;
     cfg.trees.min_box_height_m = opt.min_box_height_m;
+    cfg.trees.dense_top = opt.dense_top;
+    cfg.trees.dense_crown_points = opt.dense_crown_points;
     cfg.max_range_m = opt.max_range_m;
     cfg.trees.feature_region = opt.features;
     cfg.line_altitude_m = Some(origin.alt_m);
@@ -973,6 +983,7 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
         ground_plane_shape: opt.plane_shape,
         tree_top_fit: opt.top_fit,
         tree_min_box_height_m: opt.min_box_height_m,
+        tree_dense_top: opt.dense_top,
         frames: n_frames,
         frames_without_pose: no_pose,
         trees: measured.len(),

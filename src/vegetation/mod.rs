@@ -807,14 +807,16 @@ impl VegetationStage {
                     }
                 }
                 // Dense crown points (every 3rd pixel) for the clearance's robust minimum distance.
-                crown.extend(
-                    dense_in_box(c, b, (d_lo, d_hi), 3)
-                        .filter_map(|(x, y)| {
-                            self.rig
-                                .disparity_to_point_rect(x as f64, y as f64, d_crown)
-                        })
-                        .map(|p| g.apply(&p)),
-                );
+                if self.cfg.trees.dense_crown_points {
+                    crown.extend(
+                        dense_in_box(c, b, (d_lo, d_hi), 3)
+                            .filter_map(|(x, y)| {
+                                self.rig
+                                    .disparity_to_point_rect(x as f64, y as f64, d_crown)
+                            })
+                            .map(|p| g.apply(&p)),
+                    );
+                }
             }
             // The top's range: the disparities of the crown's own top rows (the apex of a cone, the
             // silhouette of a crown seen from above lie there); the trunk-axis range when too few.

@@ -249,6 +249,10 @@ pub struct TreeConfig {
     /// `dense_top_pad` of the box height above the box.
     pub dense_top: bool,
     pub dense_top_pad: f64,
+    /// With `dense_top`: also add the crown's dense pixels (every 3rd) to its points for the clearance's
+    /// robust minimum distance. Off: placed at the crown's one range they outnumber the features and
+    /// moved the violating tree's 5th-percentile distance 0.2–0.35 m farther from the wire (session 13).
+    pub dense_crown_points: bool,
     /// A box is vegetation only if the median excess-green index (2G − R − B)/(R + G + B) of the pixels
     /// at its crown's depth reaches this (colour images; grey ones are not checked). 0.055 (0.07 before
     /// session 6): the simulator's lattice-tower boxes reach 0.049, its trees 0.064 and more; on the
@@ -284,6 +288,7 @@ impl Default for TreeConfig {
             top_depth_fit: true,
             dense_top: false,
             dense_top_pad: 0.0,
+            dense_crown_points: false,
             min_excess_green: 0.055,
             excess_green_quantile: 0.5,
             cut_margin: 0.12,
