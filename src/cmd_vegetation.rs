@@ -57,6 +57,10 @@ pub struct EvalClearanceArgs {
     /// behaviour; off by default).
     #[arg(long)]
     dense_crown_points: bool,
+    /// A tree's clearance is this quantile of its crown points' distances to the conductor (0.05 before
+    /// session 13; docs/vegetation.md).
+    #[arg(long, default_value_t = 0.02)]
+    clearance_quantile: f64,
     /// The flight's scene file, if the manifest's path does not resolve from here.
     #[arg(long)]
     scene: Option<PathBuf>,
@@ -106,6 +110,12 @@ pub fn eval_clearance(a: EvalClearanceArgs) -> Result<()> {
     let Some(ground) = GroundSource::parse(&a.ground) else {
         bail!("--ground {}: use `stereo` or `home`", a.ground);
     };
+    if !(0.0..=1.0).contains(&a.clearance_quantile) {
+        bail!(
+            "--clearance-quantile {}: use a quantile between 0 and 1 (default 0.02)",
+            a.clearance_quantile
+        );
+    }
     let table = match &a.table {
         Some(p) => ClearanceTable::load(p)?,
         None => ClearanceTable::default_fac003(),
@@ -124,6 +134,7 @@ pub fn eval_clearance(a: EvalClearanceArgs) -> Result<()> {
         min_box_height_m: a.min_tree_box_m,
         dense_top: a.dense_top,
         dense_crown_points: a.dense_crown_points,
+        clearance_quantile: a.clearance_quantile,
         scene: a.scene.clone(),
         max_range_m: a.max_range_m,
         features: parse_features(&a.features)?,

@@ -66,6 +66,11 @@ fn eval_clearance_reports_the_keys_and_finds_a_violating_tree() {
     assert_eq!(v["tree_top_fit"], true);
     let top_rmse = v["tree_top_z_rmse_m"].as_f64().unwrap();
     assert!(top_rmse < 0.3, "tree top altitude RMSE {top_rmse} m");
+    // The violating tree's clearance, the 2 % quantile of its crown points' distances: 0.11 m off when
+    // written (1.74 m against 1.63 m true; the 5 % quantile: 2.01 m, 0.38 m optimistic).
+    assert_eq!(v["clearance_quantile"], 0.02);
+    let clr = v["clearance_rmse_m"].as_f64().unwrap();
+    assert!(clr < 0.25, "clearance error {clr} m");
     // The conductors' lowest points: heights above ground 0.28 m RMSE on this recording when written
     // (0.30 m on seed 11, 0.53 m on the demo flight; 4.87 m while one track mixed phases 3 and 5 and ran
     // on across tower 1 into span 1 — the joins now keep a track one sagging parabola). Their altitude

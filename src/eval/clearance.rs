@@ -87,6 +87,8 @@ pub struct ClearanceOptions {
     pub dense_top: bool,
     /// [`TreeConfig::dense_crown_points`](crate::vegetation::trees::TreeConfig::dense_crown_points).
     pub dense_crown_points: bool,
+    /// [`VegetationConfig::clearance_quantile`] (0.02 by default).
+    pub clearance_quantile: f64,
 }
 
 impl Default for ClearanceOptions {
@@ -113,6 +115,7 @@ impl Default for ClearanceOptions {
             min_box_height_m: crate::vegetation::trees::TreeConfig::default().min_box_height_m,
             dense_top: crate::vegetation::trees::TreeConfig::default().dense_top,
             dense_crown_points: crate::vegetation::trees::TreeConfig::default().dense_crown_points,
+            clearance_quantile: 0.02,
         }
     }
 }
@@ -216,6 +219,8 @@ pub struct ClearanceEval {
     pub tree_min_box_height_m: f64,
     /// Whether the tops could rise to the crown's dense silhouette (`dense_top`).
     pub tree_dense_top: bool,
+    /// The quantile of the crown points' distances taken as a tree's clearance (`clearance_quantile`).
+    pub clearance_quantile: f64,
     pub frames: usize,
     pub frames_without_pose: usize,
     /// Trees measured (matched to a true tree).
@@ -611,6 +616,7 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
     cfg.trees.min_box_height_m = opt.min_box_height_m;
     cfg.trees.dense_top = opt.dense_top;
     cfg.trees.dense_crown_points = opt.dense_crown_points;
+    cfg.clearance_quantile = opt.clearance_quantile;
     cfg.max_range_m = opt.max_range_m;
     cfg.trees.feature_region = opt.features;
     cfg.line_altitude_m = Some(origin.alt_m);
@@ -984,6 +990,7 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
         tree_top_fit: opt.top_fit,
         tree_min_box_height_m: opt.min_box_height_m,
         tree_dense_top: opt.dense_top,
+        clearance_quantile: opt.clearance_quantile,
         frames: n_frames,
         frames_without_pose: no_pose,
         trees: measured.len(),

@@ -76,6 +76,11 @@ pub struct VegetationConfig {
     pub table: ClearanceTable,
     /// How far a conductor curve is trusted beyond each observed stretch for clearances (m).
     pub curve_extend_m: f64,
+    /// A tree's distance to a conductor is this quantile of its crown points' distances (a robust
+    /// minimum). 0.02 since session 13 (0.05 before): with the matches on wires in front of crowns gone
+    /// (`TreeConfig::min_box_height_m`), the 5 % quantile lay 0.19–0.38 m farther from the wire than the
+    /// violating tree's true clearance on every recording (optimistic), 2 % within −0.02…+0.22 m.
+    pub clearance_quantile: f64,
     /// Join a tree sighting to a known tree within this horizontal distance of its top (m).
     pub tree_join_m: f64,
     /// Stereo ground points farther than this are not used (their height error grows with range²).
@@ -140,6 +145,7 @@ impl VegetationConfig {
             line_altitude_m: None,
             table,
             curve_extend_m: 15.0,
+            clearance_quantile: 0.02,
             tree_join_m: 5.0,
             ground_max_range_m: 70.0,
             span_ground_half_m: 8.0,
@@ -1376,15 +1382,16 @@ impl VegetationStage {
                 if !c.trusted_at(s, ext) {
                     continue;
                 }
-                // Robust minimum: the 5th percentile of crown-point distances (single mismatches are not
-                // the crown).
+                // Robust minimum: a low quantile of the crown points' distances
+                // (`clearance_quantile`; single mismatches are not the crown).
                 let mut d: Vec<(f64, Point3<f64>)> =
                     track.crown.iter().map(|p| c.distance_to(p, ext)).collect();
                 if d.is_empty() {
                     continue;
                 }
                 d.sort_by(|a, b| a.0.total_cmp(&b.0));
-                let (dist, q) = d[(d.len() / 20).min(d.len() - 1)];
+                let k = (d.len() as f64 * self.cfg.clearance_quantile) as usize;
+                let (dist, q) = d[k.min(d.len() - 1)];
                 if !dist.is_finite() {
                     continue;
                 }
