@@ -251,7 +251,7 @@ pub struct TreeConfig {
     pub dense_top_pad: f64,
     /// With `dense_top`: also add the crown's dense pixels (every 3rd) to its points for the clearance's
     /// robust minimum distance. Off: placed at the crown's one range they outnumber the features and
-    /// moved the violating tree's 5th-percentile distance 0.2–0.35 m farther from the wire (session 13).
+    /// moved the violating tree's 5th-percentile distance 0.13–0.35 m farther from the wire (session 13).
     pub dense_crown_points: bool,
     /// A box is vegetation only if the median excess-green index (2G − R − B)/(R + G + B) of the pixels
     /// at its crown's depth reaches this (colour images; grey ones are not checked). 0.055 (0.07 before
