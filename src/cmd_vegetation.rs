@@ -47,7 +47,7 @@ pub struct EvalClearanceArgs {
     /// The smallest height (m) a tree box spans at its crown's range: nearer features are taken to lie
     /// on a wire or insulator in front of the tree (0: off, for comparison; docs/vegetation.md,
     /// session 13).
-    #[arg(long, default_value_t = 2.0)]
+    #[arg(long, default_value_t = linescout::vegetation::trees::TreeConfig::default().min_box_height_m)]
     min_tree_box_m: f64,
     /// Let a tree's top rise above its highest feature to the crown's silhouette in the dense
     /// disparities (off by default; docs/vegetation.md, sessions 12–13).
@@ -59,7 +59,7 @@ pub struct EvalClearanceArgs {
     dense_crown_points: bool,
     /// A tree's clearance is this quantile of its crown points' distances to the conductor (0.05 before
     /// session 13; docs/vegetation.md).
-    #[arg(long, default_value_t = 0.02)]
+    #[arg(long, default_value_t = linescout::vegetation::CLEARANCE_QUANTILE)]
     clearance_quantile: f64,
     /// The flight's scene file, if the manifest's path does not resolve from here.
     #[arg(long)]
@@ -112,8 +112,9 @@ pub fn eval_clearance(a: EvalClearanceArgs) -> Result<()> {
     };
     if !(0.0..=1.0).contains(&a.clearance_quantile) {
         bail!(
-            "--clearance-quantile {}: use a quantile between 0 and 1 (default 0.02)",
-            a.clearance_quantile
+            "--clearance-quantile {}: use a quantile between 0 and 1 (default {})",
+            a.clearance_quantile,
+            linescout::vegetation::CLEARANCE_QUANTILE
         );
     }
     let table = match &a.table {

@@ -115,7 +115,7 @@ impl Default for ClearanceOptions {
             min_box_height_m: crate::vegetation::trees::TreeConfig::default().min_box_height_m,
             dense_top: crate::vegetation::trees::TreeConfig::default().dense_top,
             dense_crown_points: crate::vegetation::trees::TreeConfig::default().dense_crown_points,
-            clearance_quantile: 0.02,
+            clearance_quantile: crate::vegetation::CLEARANCE_QUANTILE,
         }
     }
 }

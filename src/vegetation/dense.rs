@@ -21,6 +21,8 @@ pub struct DenseCrop {
     /// The crop `[x0, y0, x1, y1)` the disparities cover (clipped to the image).
     pub region: RegionPx,
     pub disparity_px: Vec<f32>,
+    /// SGBM's smallest searched disparity: it also gets whatever lies farther than the search reaches.
+    pub min_disparity_px: f64,
 }
 
 impl DenseCrop {
@@ -122,6 +124,7 @@ pub fn dense_disparity(
     Ok(Some(DenseCrop {
         region: r,
         disparity_px: out,
+        min_disparity_px: min_d as f64,
     }))
 }
 

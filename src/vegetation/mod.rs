@@ -58,6 +58,9 @@ pub enum VegetationError {
     Cv(#[from] opencv::Error),
 }
 
+/// Default [`VegetationConfig::clearance_quantile`].
+pub const CLEARANCE_QUANTILE: f64 = 0.02;
+
 /// Everything the stage needs besides the images.
 #[derive(Debug, Clone)]
 pub struct VegetationConfig {
@@ -145,7 +148,7 @@ impl VegetationConfig {
             line_altitude_m: None,
             table,
             curve_extend_m: 15.0,
-            clearance_quantile: 0.02,
+            clearance_quantile: CLEARANCE_QUANTILE,
             tree_join_m: 5.0,
             ground_max_range_m: 70.0,
             span_ground_half_m: 8.0,
@@ -681,7 +684,6 @@ impl VegetationStage {
             let px = &px;
             // Dense disparity over the tree's region, searched around the features' depth, or where they
             // are too few, over the depths at which a 3–40 m tree fills the box's height.
-            let mut dense_d_min = f64::NAN;
             let dense = if self.cfg.dense {
                 let (s_lo, s_hi) = if px.len() >= 3 {
                     let mut ds: Vec<f64> = px.iter().map(|q| q[2]).collect();
@@ -694,8 +696,6 @@ impl VegetationStage {
                     )
                 };
                 let (s_lo, s_hi) = (s_lo.max(d_range.0), s_hi.min(d_range.1).min(d_max_box));
-                // SGBM's smallest disparity (`dense_disparity` searches from its floor).
-                dense_d_min = s_lo.floor();
                 dense::dense_disparity(
                     &lg,
                     &rg,
@@ -747,6 +747,7 @@ impl VegetationStage {
             // dense crown there is beyond the search (the far end of `max_range_m`, or the features'
             // depth band), not at it (the veg flight's CNN boxes on trees 130 m away became 5.6 m
             // "trees" at 120 m, one of them a false violation beside a conductor).
+            let dense_d_min = dense.as_ref().map_or(f64::NAN, |c| c.min_disparity_px);
             if crown_src == "dense" && d_crown < dense_d_min + 0.5 {
                 tracing::debug!(frame = inp.index, tree = ?b.truth_id, d_crown, dense_d_min, "tree box: its dense crown lies at the search's far end (farther than searched)");
                 self.log_box(inp.index, b, "beyond the search range");

@@ -265,7 +265,7 @@ pub struct TreeConfig {
     pub cut_margin: f64,
     /// A tree box spans at least this height (m) at its crown's range: features nearer than that lie on
     /// something in front of the tree (a conductor or insulator crossing it) and are not the crown's;
-    /// the dense search assumes trees of this height and more as well. 0 turns the test off.
+    /// the box's dense search stops at the same depth. 0 turns the test off.
     pub min_box_height_m: f64,
 }
 
