@@ -53,6 +53,14 @@ pub struct EvalClearanceArgs {
     /// disparities (off by default; docs/vegetation.md, sessions 12–13).
     #[arg(long)]
     dense_top: bool,
+    /// With `--dense-top`: rows the crown's dense silhouette top is moved down by (SGBM's window
+    /// carries the crown's disparity into the rows just above it).
+    #[arg(long, default_value_t = linescout::vegetation::trees::TreeConfig::default().dense_top_bleed_px)]
+    dense_top_bleed_px: f64,
+    /// With `--dense-top`: how far above its box (share of the box's height) the silhouette top may
+    /// lie (a detector's box can stop short of a thin tip).
+    #[arg(long, default_value_t = linescout::vegetation::trees::TreeConfig::default().dense_top_pad)]
+    dense_top_pad: f64,
     /// With `--dense-top`: add the crown's dense pixels to the clearance's crown points (session 12's
     /// behaviour; off by default).
     #[arg(long)]
@@ -134,6 +142,8 @@ pub fn eval_clearance(a: EvalClearanceArgs) -> Result<()> {
         top_fit: !a.no_top_fit,
         min_box_height_m: a.min_tree_box_m,
         dense_top: a.dense_top,
+        dense_top_bleed_px: a.dense_top_bleed_px,
+        dense_top_pad: a.dense_top_pad,
         dense_crown_points: a.dense_crown_points,
         clearance_quantile: a.clearance_quantile,
         scene: a.scene.clone(),

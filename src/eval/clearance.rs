@@ -85,6 +85,10 @@ pub struct ClearanceOptions {
     pub min_box_height_m: f64,
     /// [`TreeConfig::dense_top`](crate::vegetation::trees::TreeConfig::dense_top) (off by default).
     pub dense_top: bool,
+    /// [`TreeConfig::dense_top_bleed_px`](crate::vegetation::trees::TreeConfig::dense_top_bleed_px).
+    pub dense_top_bleed_px: f64,
+    /// [`TreeConfig::dense_top_pad`](crate::vegetation::trees::TreeConfig::dense_top_pad).
+    pub dense_top_pad: f64,
     /// [`TreeConfig::dense_crown_points`](crate::vegetation::trees::TreeConfig::dense_crown_points).
     pub dense_crown_points: bool,
     /// [`VegetationConfig::clearance_quantile`] (0.02 by default).
@@ -114,6 +118,8 @@ impl Default for ClearanceOptions {
             top_fit: true,
             min_box_height_m: crate::vegetation::trees::TreeConfig::default().min_box_height_m,
             dense_top: crate::vegetation::trees::TreeConfig::default().dense_top,
+            dense_top_bleed_px: crate::vegetation::trees::TreeConfig::default().dense_top_bleed_px,
+            dense_top_pad: crate::vegetation::trees::TreeConfig::default().dense_top_pad,
             dense_crown_points: crate::vegetation::trees::TreeConfig::default().dense_crown_points,
             clearance_quantile: crate::vegetation::CLEARANCE_QUANTILE,
         }
@@ -219,6 +225,10 @@ pub struct ClearanceEval {
     pub tree_min_box_height_m: f64,
     /// Whether the tops could rise to the crown's dense silhouette (`dense_top`).
     pub tree_dense_top: bool,
+    /// Rows the dense top is moved down by (`dense_top_bleed_px`).
+    pub tree_dense_top_bleed_px: f64,
+    /// How far above its box (share of the box height) a tree's dense top may lie (`dense_top_pad`).
+    pub tree_dense_top_pad: f64,
     /// The quantile of the crown points' distances taken as a tree's clearance (`clearance_quantile`).
     pub clearance_quantile: f64,
     pub frames: usize,
@@ -615,6 +625,8 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
     cfg.trees.top_depth_fit = opt.top_fit;
     cfg.trees.min_box_height_m = opt.min_box_height_m;
     cfg.trees.dense_top = opt.dense_top;
+    cfg.trees.dense_top_bleed_px = opt.dense_top_bleed_px;
+    cfg.trees.dense_top_pad = opt.dense_top_pad;
     cfg.trees.dense_crown_points = opt.dense_crown_points;
     cfg.clearance_quantile = opt.clearance_quantile;
     cfg.max_range_m = opt.max_range_m;
@@ -990,6 +1002,8 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
         tree_top_fit: opt.top_fit,
         tree_min_box_height_m: opt.min_box_height_m,
         tree_dense_top: opt.dense_top,
+        tree_dense_top_bleed_px: opt.dense_top_bleed_px,
+        tree_dense_top_pad: opt.dense_top_pad,
         clearance_quantile: opt.clearance_quantile,
         frames: n_frames,
         frames_without_pose: no_pose,

@@ -316,6 +316,20 @@ fn to_gray(img: &Mat) -> Result<Mat, VegetationError> {
 const TOP_FIT_FRONT_R: f64 = 2.5;
 const TOP_FIT_BACK_R: f64 = 1.0;
 
+/// What `dense_foot` found under a tree box.
+enum DenseFoot {
+    /// The ground at the tree's base.
+    Ground(Point3<f64>),
+    /// The foot crop's points are a crown's layers, not ground: the box's bottom is inside a crown.
+    CrownLayer,
+    /// Too few points for a local ground.
+    TooFew,
+}
+
+/// The least share of a dense foot's points within 1 m of its level for it to be the ground
+/// (`dense_foot`).
+const FOOT_MIN_GROUND_SHARE: f64 = 0.4;
+
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
@@ -809,8 +823,9 @@ impl VegetationStage {
                 if let Some((row, x)) =
                     start.and_then(|s| dense::crown_top(c, (x0, x1), s, stop, (d_lo, d_hi), 2))
                 {
-                    if top_px.is_none_or(|t| (row as f64) < t.1) {
-                        top_px = Some((x, row as f64));
+                    let row = row as f64 + self.cfg.trees.dense_top_bleed_px;
+                    if top_px.is_none_or(|t| row < t.1) {
+                        top_px = Some((x, row));
                     }
                 }
                 // Dense crown points (every 3rd pixel) for the clearance's robust minimum distance.
@@ -915,9 +930,17 @@ impl VegetationStage {
                 } else {
                     c
                 };
-                if let Some(f) = self.dense_foot(c, b, &g, &f0) {
-                    foot = Some(f);
-                    foot_src = "dense ground";
+                match self.dense_foot(c, b, &g, &f0) {
+                    DenseFoot::Ground(f) => {
+                        foot = Some(f);
+                        foot_src = "dense ground";
+                    }
+                    // The box's bottom is inside a crown: not the tree's base either.
+                    DenseFoot::CrownLayer => {
+                        foot = None;
+                        foot_src = "none (crown at the box's bottom)";
+                    }
+                    DenseFoot::TooFew => {}
                 }
             }
             tracing::debug!(
@@ -1243,14 +1266,14 @@ impl VegetationStage {
     /// A tree's foot on dense ground points: the crop's pixels from the box's lowest fifth down,
     /// triangulated, within `foot_radius_m` of the range-placed foot `f0`; a robust local plane through
     /// them; the foot is where the box's bottom-centre ray meets it (or `f0`'s position on it when the ray
-    /// is too shallow). The points near that ground join the terrain estimate. `None` with too few points.
+    /// is too shallow). The points near that ground join the terrain estimate.
     fn dense_foot(
         &mut self,
         c: &dense::DenseCrop,
         b: &TreeBox,
         g: &GroundFromRect,
         f0: &Point3<f64>,
-    ) -> Option<Point3<f64>> {
+    ) -> DenseFoot {
         let y_lo = foot_rows_from(b);
         let (dmin, dmax) = self.d_range();
         let cam = g.camera_in_ground();
@@ -1278,7 +1301,9 @@ impl VegetationStage {
             local.add(&p);
             pts.push(p);
         }
-        let z0 = local.stereo_height(f0.x, f0.y)?;
+        let Some(z0) = local.stereo_height(f0.x, f0.y) else {
+            return DenseFoot::TooFew;
+        };
         let v = f0 - cam;
         let mut foot = Point3::new(f0.x, f0.y, z0);
         if v.z < -0.05 * v.norm() {
@@ -1289,10 +1314,26 @@ impl VegetationStage {
                 foot = Point3::new(q.x, q.y, z);
             }
         }
+        // The ground at a tree's base holds most of the foot crop's points within a metre (the
+        // trunk and the lower crown the rest: ≥ 52 % on every oracle box of the five evaluation flights).
+        // Less, and the "ground" is a layer of a crown: a detector's box on a tree's upper part (the line
+        // flight's tree 13 in a CNN box inside the whole tree's: 28 %) put crown points 8 m up into the
+        // terrain estimate (that tree's ground +8.3 m).
+        let near = pts.iter().filter(|p| (p.z - foot.z).abs() <= 1.0).count();
+        if (near as f64) < FOOT_MIN_GROUND_SHARE * pts.len() as f64 {
+            tracing::debug!(
+                tree = ?b.truth_id,
+                foot_z = foot.z,
+                share = near as f64 / pts.len() as f64,
+                box_px = ?b.rect_px.map(|v| v.round()),
+                "dense foot on a crown layer, not ground: not used"
+            );
+            return DenseFoot::CrownLayer;
+        }
         for p in pts.iter().filter(|p| (p.z - foot.z).abs() <= 1.0) {
             self.ground.add(p);
         }
-        Some(foot)
+        DenseFoot::Ground(foot)
     }
 
     fn log_box(&mut self, frame: u64, b: &TreeBox, outcome: &'static str) {

@@ -97,8 +97,9 @@ pub struct BoxOutcome {
 
 /// Joins boxes of one frame that are stacked on one tree: a detector may give a tall tree as an upper
 /// and a lower box (the demo's 12-m tree 2 in the tiled CNN's boxes: the lower box's "top" was the
-/// tree's middle). Two boxes are joined when they overlap horizontally by at least half the narrower
-/// width, touch or overlap vertically (a gap of at most a tenth of the taller one's height), and
+/// tree's middle), or a second box inside the whole tree's (its upper part, a clump). Two boxes are
+/// joined when they overlap horizontally by at least half the narrower width, touch or overlap
+/// vertically (a gap of at most a tenth of the taller one's height), are stacked or nested, and
 /// `same_depth(i, j)` says their crowns lie at one depth. Repeats until no pair joins; returns the
 /// boxes and, per input box, the index of the output box it went into. The joined box keeps the
 /// higher box's score and label (its top is the tree's).
@@ -133,9 +134,15 @@ pub fn merge_stacked_boxes(
                 if overlap_x < 0.5 * narrower || gap_y > 0.1 * taller {
                     continue;
                 }
-                // Stacked, not nested: one box must reach clearly higher and the other clearly lower.
+                // Stacked (one box reaches clearly higher and the other clearly lower) or nested (one
+                // inside the other, up to a twentieth of its size).
                 let (hi, lo) = if ra[1] <= rb[1] { (ra, rb) } else { (rb, ra) };
-                if lo[3] <= hi[3] + 0.1 * taller || lo[1] <= hi[1] + 0.1 * taller {
+                let stacked = lo[3] > hi[3] + 0.1 * taller && lo[1] > hi[1] + 0.1 * taller;
+                let inside = |p: [f64; 4], q: [f64; 4]| {
+                    let (mx, my) = (0.05 * (q[2] - q[0]), 0.05 * (q[3] - q[1]));
+                    p[0] >= q[0] - mx && p[1] >= q[1] - my && p[2] <= q[2] + mx && p[3] <= q[3] + my
+                };
+                if !stacked && !inside(ra, rb) && !inside(rb, ra) {
                     continue;
                 }
                 if !groups[a]
@@ -249,6 +256,11 @@ pub struct TreeConfig {
     /// `dense_top_pad` of the box height above the box.
     pub dense_top: bool,
     pub dense_top_pad: f64,
+    /// With `dense_top`: rows the dense silhouette's top is moved down by. SGBM's 5-pixel window gives
+    /// the rows just above a crown (up to half a window) the crown's disparity where the window still
+    /// holds crown texture, so the dense top lies above the true silhouette (session 13's dense tops:
+    /// +0.11 m on average on 20 oracle tops, ≈ 1.4 px at their 50–106 m).
+    pub dense_top_bleed_px: f64,
     /// With `dense_top`: also add the crown's dense pixels (every 3rd) to its points for the clearance's
     /// robust minimum distance. Off: placed at the crown's one range they outnumber the features and
     /// moved the violating tree's 5th-percentile distance 0.13–0.35 m farther from the wire (session 13).
@@ -288,6 +300,7 @@ impl Default for TreeConfig {
             top_depth_fit: true,
             dense_top: false,
             dense_top_pad: 0.0,
+            dense_top_bleed_px: 0.0,
             dense_crown_points: false,
             min_excess_green: 0.055,
             excess_green_quantile: 0.5,
@@ -527,8 +540,8 @@ mod tests {
         }
     }
 
-    /// A tall tree given as an upper and a lower box is one box; a box beside it, a box nested in it and
-    /// a stacked box at another depth (a tree behind) are not joined.
+    /// A tall tree given as an upper and a lower box is one box, and so is a box nested in another at
+    /// its depth; a box beside it and a stacked box at another depth (a tree behind) are not joined.
     #[test]
     fn stacked_boxes_of_one_tree_are_joined() {
         let boxes = [
@@ -544,12 +557,23 @@ mod tests {
         // At different depths (a crown behind the other): kept apart.
         let (out, _) = merge_stacked_boxes(&boxes, &|_, _| false);
         assert_eq!(out.len(), 3);
-        // A clump box nested inside a tree's box is not a stacked part.
+        // A box inside another at its depth (a clump of the crown, or the upper part of a tree the
+        // other box holds whole: the line flight's tree 13 in the CNN's boxes) is the same tree.
         let nested = [
-            tb([100.0, 100.0, 300.0, 500.0]),
-            tb([150.0, 200.0, 250.0, 300.0]),
+            tb([647.0, 417.0, 819.0, 802.0]),
+            tb([661.0, 414.0, 771.0, 596.0]),
         ];
         let (out, _) = merge_stacked_boxes(&nested, &|_, _| true);
+        assert_eq!(out.len(), 1, "{out:?}");
+        assert_eq!(out[0].rect_px, [647.0, 414.0, 819.0, 802.0]);
+        let (out, _) = merge_stacked_boxes(&nested, &|_, _| false);
+        assert_eq!(out.len(), 2, "a tree in front of another is its own");
+        // Overlapping but neither stacked nor nested (side by side, offset): not joined.
+        let beside = [
+            tb([100.0, 100.0, 300.0, 500.0]),
+            tb([220.0, 150.0, 420.0, 450.0]),
+        ];
+        let (out, _) = merge_stacked_boxes(&beside, &|_, _| true);
         assert_eq!(out.len(), 2);
         // Far apart vertically (a gap of more than a tenth of the height): not joined.
         let apart = [
