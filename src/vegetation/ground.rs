@@ -183,7 +183,7 @@ struct Cell {
 }
 
 /// Points kept per cell.
-const CELL_CAP: usize = 400;
+pub const CELL_CAP: usize = 400;
 
 /// Anchor key of home; trees use their id + 1.
 pub const HOME_ANCHOR: u64 = 0;
@@ -293,6 +293,14 @@ impl GroundModel {
                 cell.pts[j] = q;
             }
         }
+    }
+
+    /// Whether the cells within `r_m` of (e, n) have each seen at least `per_cell` points (cells never
+    /// seen count as 0): the ground there is known well enough that another patch adds little.
+    pub fn well_seen(&self, e: f64, n: f64, r_m: f64, per_cell: u64) -> bool {
+        let ((i0, i1), (j0, j1)) = (cell_span(e, r_m), cell_span(n, r_m));
+        (i0..=i1)
+            .all(|i| (j0..=j1).all(|j| self.cells.get(&(i, j)).is_some_and(|c| c.seen >= per_cell)))
     }
 
     /// Every stored ground point (ENU metres), for diagnostics.

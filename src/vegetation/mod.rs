@@ -316,6 +316,11 @@ fn to_gray(img: &Mat) -> Result<Mat, VegetationError> {
 const TOP_FIT_FRONT_R: f64 = 2.5;
 const TOP_FIT_BACK_R: f64 = 1.0;
 
+/// A wire's ground patch is skipped when the cells around its centre have each seen this many points
+/// (three full cells' worth, `ground::CELL_CAP`): several frames' patches already, so another costs an
+/// SGBM run and adds little (`wire_ground_patches`).
+const WELL_SEEN_PER_CELL: u64 = 3 * ground::CELL_CAP as u64;
+
 /// What `dense_foot` found under a tree box.
 enum DenseFoot {
     /// The ground at the tree's base.
@@ -1098,14 +1103,23 @@ impl VegetationStage {
         (reg[2] - reg[0] >= 16 && reg[3] - reg[1] >= 8).then_some((reg, zmin, zmax))
     }
 
-    /// Where the ground under the conductors is sought this frame, as (e, n) centres of ground patches:
-    /// the known spans' lowest points first, then this frame's conductor points, lowest first (a span's
-    /// lowest point lies somewhere along the wires seen; once a span is known its lowest point may no
-    /// longer be in view with the ground under it — from a low camera the ground under a near wire is
-    /// below the image — so the ground is collected wherever the wires are seen, and queried later).
-    /// A centre within 1.5 patch half-sizes of an earlier one is left out; at most
-    /// `max_ground_patches` per frame.
-    fn wire_ground_centres(&self, wire_pieces: &[Vec<Point3<f64>>]) -> Vec<[f64; 2]> {
+    /// Where the ground under the conductors is sought this frame: ground patches (centre (e, n), left
+    /// region, depth range) around the known spans' lowest points first, then around this frame's
+    /// conductor points, lowest first (a span's lowest point lies somewhere along the wires seen; once a
+    /// span is known its lowest point may no longer be in view with the ground under it — from a low
+    /// camera the ground under a near wire is below the image — so the ground is collected wherever the
+    /// wires are seen, and queried later). Only patches in view count: a centre within 1.5 patch
+    /// half-sizes of one looked at before is left out, and so is one whose ground is already well seen (every
+    /// cell within half a patch size has seen `WELL_SEEN_PER_CELL` points: the cells keep a sample of
+    /// `CELL_CAP`); at most `max_ground_patches` are taken per frame.
+    /// (Until session 14 the known spans' lowest points took the slots before the view was checked: with
+    /// more known lowest points than slots, none of them in view, a frame got no ground at all — the line
+    /// flight's whole outbound pass along spans 1 and 2.)
+    fn wire_ground_patches(
+        &self,
+        g: &GroundFromRect,
+        wire_pieces: &[Vec<Point3<f64>>],
+    ) -> Vec<([f64; 2], trees::RegionPx, f64, f64)> {
         let sep = 1.5 * self.cfg.span_ground_half_m;
         let mut cand: Vec<[f64; 2]> = self
             .last_spans
@@ -1115,13 +1129,30 @@ impl VegetationStage {
         let mut wire: Vec<&Point3<f64>> = wire_pieces.iter().flatten().collect();
         wire.sort_by(|a, b| a.z.total_cmp(&b.z));
         cand.extend(wire.iter().map(|p| [p.x, p.y]));
-        let mut out: Vec<[f64; 2]> = Vec::new();
+        let mut out: Vec<([f64; 2], trees::RegionPx, f64, f64)> = Vec::new();
+        // Every centre looked at (taken or not): its neighbours within `sep` are not looked at again
+        // (a patch's projection needs the ground height there, a robust local fit).
+        let mut tried: Vec<[f64; 2]> = Vec::new();
         for c in cand {
             if out.len() >= self.cfg.max_ground_patches {
                 break;
             }
-            if out.iter().all(|o| (o[0] - c[0]).hypot(o[1] - c[1]) >= sep) {
-                out.push(c);
+            if tried.iter().any(|o| (o[0] - c[0]).hypot(o[1] - c[1]) < sep) {
+                continue;
+            }
+            tried.push(c);
+            if self.ground.well_seen(
+                c[0],
+                c[1],
+                0.5 * self.cfg.span_ground_half_m,
+                WELL_SEEN_PER_CELL,
+            ) {
+                continue;
+            }
+            if let Some((reg, zmin, zmax)) =
+                self.ground_patch(g, c, self.cfg.dense_ground_max_range_m)
+            {
+                out.push((c, reg, zmin, zmax));
             }
         }
         out
@@ -1164,7 +1195,7 @@ impl VegetationStage {
         })
     }
 
-    /// Dense ground points under the conductors ([`Self::wire_ground_centres`]): SGBM over each
+    /// Dense ground points under the conductors ([`Self::wire_ground_patches`]): SGBM over each
     /// projected patch, pixels outside the (padded) tree boxes triangulated, a robust local plane
     /// (lowest layer, as [`GroundModel::stereo_plane`]) through them, and the points within 1 m of it kept
     /// in the terrain estimate (crowns, tower members and wires in the patch are above that layer).
@@ -1190,12 +1221,7 @@ impl VegetationStage {
                 ([median(&mut e), median(&mut n)], t.mask_r_m)
             })
             .collect();
-        for en in self.wire_ground_centres(wire_pieces) {
-            let Some((reg, zmin, zmax)) =
-                self.ground_patch(g, en, self.cfg.dense_ground_max_range_m)
-            else {
-                continue;
-            };
+        for (en, reg, zmin, zmax) in self.wire_ground_patches(g, wire_pieces) {
             let Some(mut c) =
                 dense::dense_disparity(lg, rg, reg, fb / (zmax * 1.3), fb / (zmin / 1.3), true)?
             else {
