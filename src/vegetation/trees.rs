@@ -91,7 +91,7 @@ pub struct BoxOutcome {
     pub truth_id: Option<usize>,
     pub box_px: [f64; 4],
     /// "measured", "too small", "cut by the image border", "too few matches", "not green",
-    /// "no top", or "merged" (joined with a box stacked on it).
+    /// "no top", or "merged" (joined with a box stacked on it or nested in it).
     pub outcome: &'static str,
 }
 
