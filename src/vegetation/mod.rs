@@ -1345,18 +1345,18 @@ impl VegetationStage {
         // Less, and the "ground" is a layer of a crown: a detector's box on a tree's upper part (the line
         // flight's tree 13 in a CNN box inside the whole tree's: 28 %) put crown points 8 m up into the
         // terrain estimate (that tree's ground +8.3 m).
-        let near = pts.iter().filter(|p| (p.z - foot.z).abs() <= 1.0).count();
-        if (near as f64) < FOOT_MIN_GROUND_SHARE * pts.len() as f64 {
+        let near: Vec<&Point3<f64>> = pts.iter().filter(|p| (p.z - foot.z).abs() <= 1.0).collect();
+        if (near.len() as f64) < FOOT_MIN_GROUND_SHARE * pts.len() as f64 {
             tracing::debug!(
                 tree = ?b.truth_id,
                 foot_z = foot.z,
-                share = near as f64 / pts.len() as f64,
+                share = near.len() as f64 / pts.len() as f64,
                 box_px = ?b.rect_px.map(|v| v.round()),
                 "dense foot on a crown layer, not ground: not used"
             );
             return DenseFoot::CrownLayer;
         }
-        for p in pts.iter().filter(|p| (p.z - foot.z).abs() <= 1.0) {
+        for p in near {
             self.ground.add(p);
         }
         DenseFoot::Ground(foot)

@@ -568,10 +568,11 @@ mod tests {
         assert_eq!(out[0].rect_px, [647.0, 414.0, 819.0, 802.0]);
         let (out, _) = merge_stacked_boxes(&nested, &|_, _| false);
         assert_eq!(out.len(), 2, "a tree in front of another is its own");
-        // Overlapping but neither stacked nor nested (side by side, offset): not joined.
+        // Overlapping by more than half the narrower width but neither stacked nor nested (offset
+        // sideways, the other's top and bottom within a tenth of the height): not joined.
         let beside = [
             tb([100.0, 100.0, 300.0, 500.0]),
-            tb([220.0, 150.0, 420.0, 450.0]),
+            tb([150.0, 150.0, 350.0, 480.0]),
         ];
         let (out, _) = merge_stacked_boxes(&beside, &|_, _| true);
         assert_eq!(out.len(), 2);
