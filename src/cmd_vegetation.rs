@@ -49,19 +49,26 @@ pub struct EvalClearanceArgs {
     /// session 13).
     #[arg(long, default_value_t = linescout::vegetation::trees::TreeConfig::default().min_box_height_m)]
     min_tree_box_m: f64,
-    /// Let a tree's top rise above its highest feature to the crown's silhouette in the dense
-    /// disparities (off by default; docs/vegetation.md, sessions 12–13).
+    /// Keep a tree's top at its highest feature: no rise to the crown's silhouette in the dense
+    /// disparities (the behaviour before session 15, for comparison; docs/vegetation.md).
     #[arg(long)]
-    dense_top: bool,
-    /// With `--dense-top`: rows the crown's dense silhouette top is moved down by (SGBM's window
+    no_dense_top: bool,
+    /// The dense top: rows the crown's dense silhouette top is moved down by (SGBM's window
     /// carries the crown's disparity into the rows just above it).
     #[arg(long, default_value_t = linescout::vegetation::trees::TreeConfig::default().dense_top_bleed_px)]
     dense_top_bleed_px: f64,
-    /// With `--dense-top`: how far above its box (share of the box's height) the silhouette top may
+    /// The dense top: pixels around the wires detected in the left image that the silhouette walk
+    /// ignores (0: off).
+    #[arg(long, default_value_t = linescout::vegetation::trees::TreeConfig::default().dense_top_wire_px)]
+    dense_top_wire_px: f64,
+    /// The dense top: do not check the rows it adds above the highest feature against the images.
+    #[arg(long)]
+    no_dense_top_verify: bool,
+    /// The dense top: how far above its box (share of the box's height) the silhouette top may
     /// lie (a detector's box can stop short of a thin tip).
     #[arg(long, default_value_t = linescout::vegetation::trees::TreeConfig::default().dense_top_pad)]
     dense_top_pad: f64,
-    /// With `--dense-top`: add the crown's dense pixels to the clearance's crown points (session 12's
+    /// The dense top: add the crown's dense pixels to the clearance's crown points (session 12's
     /// behaviour; off by default).
     #[arg(long)]
     dense_crown_points: bool,
@@ -141,8 +148,10 @@ pub fn eval_clearance(a: EvalClearanceArgs) -> Result<()> {
         plane_shape: !a.free_plane_slopes,
         top_fit: !a.no_top_fit,
         min_box_height_m: a.min_tree_box_m,
-        dense_top: a.dense_top,
+        dense_top: !a.no_dense_top,
         dense_top_bleed_px: a.dense_top_bleed_px,
+        dense_top_wire_px: a.dense_top_wire_px,
+        dense_top_verify: !a.no_dense_top_verify,
         dense_top_pad: a.dense_top_pad,
         dense_crown_points: a.dense_crown_points,
         clearance_quantile: a.clearance_quantile,
@@ -214,9 +223,17 @@ pub fn eval_clearance(a: EvalClearanceArgs) -> Result<()> {
             f(r.conductor_lowest_alt_rmse_m),
         ),
         ("clearance RMSE m (per span)", f(r.clearance_rmse_m)),
+        (
+            "tree distance RMSE m (trees within 15 m)",
+            f(r.tree_distance_rmse_m),
+        ),
         ("violations true", r.violations_true.to_string()),
         ("violations found", r.violations_found.to_string()),
         ("violations missed", r.violations_missed.to_string()),
+        (
+            "  of them measured inside but too few sightings",
+            r.violations_unconfirmed.to_string(),
+        ),
         (
             "  of them in view of the flight (found / in view)",
             format!(

@@ -112,6 +112,44 @@ fn clearance_and_sag_truth_are_consistent() {
         "the demo scene must have a clearance violation"
     );
     assert!(spans.iter().any(|s| !s.clearance.violated));
+    // Each tree's own least distance to any conductor: the span's clearance tree has its span's
+    // minimum (or a nearer conductor of another span), every violating tree is inside the requirement,
+    // and the conductor point it names is that far from the crown.
+    for s in &spans {
+        let req = s.clearance.required_m;
+        if let Some(tree) = s.clearance.tree {
+            let d = trees[tree].min_distance_to_conductor_m.unwrap();
+            assert!(d <= s.clearance.min_distance_m + 1e-9, "tree {tree}: {d}");
+        }
+        for &v in &s.clearance.violating_trees {
+            assert!(
+                trees[v].min_distance_to_conductor_m.unwrap() < req,
+                "tree {v}"
+            );
+        }
+    }
+    for t in &trees {
+        let (Some(d), Some(q)) = (t.min_distance_to_conductor_m, t.closest_conductor_enu) else {
+            panic!("tree {} without a conductor distance", t.id);
+        };
+        let q = nalgebra::Point3::from(q);
+        let r = sim
+            .world
+            .conductors
+            .iter()
+            .map(|c| c.radius_m)
+            .fold(0.0f64, f64::max);
+        let to_crown = sim.world.trees[t.id]
+            .crown
+            .iter()
+            .map(|sh| sh.distance(&q))
+            .fold(f64::INFINITY, f64::min);
+        assert!(
+            (to_crown - r - d).abs() < 0.05,
+            "tree {}: {to_crown} vs {d}",
+            t.id
+        );
+    }
     // Tree tops are height above the ground at the trunk.
     for t in &trees {
         assert!(

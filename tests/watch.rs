@@ -542,5 +542,14 @@ fn vegetation_stage_measures_a_tree_under_the_conductor_and_alarms() {
         alarm_texts.iter().any(|t| t.contains("VIOLATION")),
         "{alarm_texts:?}"
     );
+    // The first sighting alone is not enough for the alarm: a notice asks for another look first.
+    let notice = alarm_texts
+        .iter()
+        .position(|t| t.contains("possible violation"));
+    let alarm = alarm_texts.iter().position(|t| t.contains("VIOLATION"));
+    assert!(
+        notice.is_some() && notice < alarm,
+        "notice before the alarm: {alarm_texts:?}"
+    );
     assert!(sightings.iter().any(|s| s.kind == FindingKind::Conductor));
 }

@@ -83,10 +83,14 @@ pub struct ClearanceOptions {
     /// [`TreeConfig::min_box_height_m`](crate::vegetation::trees::TreeConfig::min_box_height_m)
     /// (2 m by default; 0: off).
     pub min_box_height_m: f64,
-    /// [`TreeConfig::dense_top`](crate::vegetation::trees::TreeConfig::dense_top) (off by default).
+    /// [`TreeConfig::dense_top`](crate::vegetation::trees::TreeConfig::dense_top) (on by default since session 15).
     pub dense_top: bool,
     /// [`TreeConfig::dense_top_bleed_px`](crate::vegetation::trees::TreeConfig::dense_top_bleed_px).
     pub dense_top_bleed_px: f64,
+    /// [`TreeConfig::dense_top_wire_px`](crate::vegetation::trees::TreeConfig::dense_top_wire_px).
+    pub dense_top_wire_px: f64,
+    /// [`TreeConfig::dense_top_verify`](crate::vegetation::trees::TreeConfig::dense_top_verify).
+    pub dense_top_verify: bool,
     /// [`TreeConfig::dense_top_pad`](crate::vegetation::trees::TreeConfig::dense_top_pad).
     pub dense_top_pad: f64,
     /// [`TreeConfig::dense_crown_points`](crate::vegetation::trees::TreeConfig::dense_crown_points).
@@ -119,6 +123,8 @@ impl Default for ClearanceOptions {
             min_box_height_m: crate::vegetation::trees::TreeConfig::default().min_box_height_m,
             dense_top: crate::vegetation::trees::TreeConfig::default().dense_top,
             dense_top_bleed_px: crate::vegetation::trees::TreeConfig::default().dense_top_bleed_px,
+            dense_top_wire_px: crate::vegetation::trees::TreeConfig::default().dense_top_wire_px,
+            dense_top_verify: crate::vegetation::trees::TreeConfig::default().dense_top_verify,
             dense_top_pad: crate::vegetation::trees::TreeConfig::default().dense_top_pad,
             dense_crown_points: crate::vegetation::trees::TreeConfig::default().dense_crown_points,
             clearance_quantile: crate::vegetation::CLEARANCE_QUANTILE,
@@ -139,6 +145,13 @@ pub struct TreeScore {
     pub top_z_err_m: Option<f64>,
     pub ground_err_m: Option<f64>,
     pub distance_m: Option<f64>,
+    /// The tree's true least distance to its span's conductors (`ground_truth.json` trees'
+    /// `min_distance_to_conductor_m`; absent in recordings older than it) and the measured one's error.
+    pub distance_true_m: Option<f64>,
+    pub distance_err_m: Option<f64>,
+    /// How far the conductor point the measured clearance was taken to lies from the true closest one
+    /// (metres; a large value: measured against another conductor, or the right one seen elsewhere).
+    pub closest_conductor_offset_m: Option<f64>,
     pub severity: Option<ClearanceSeverity>,
     pub violating_true: bool,
     /// Diagnostics of a measured tree (session 6). Frames it was measured in, the median distance from
@@ -227,6 +240,10 @@ pub struct ClearanceEval {
     pub tree_dense_top: bool,
     /// Rows the dense top is moved down by (`dense_top_bleed_px`).
     pub tree_dense_top_bleed_px: f64,
+    /// Pixels around detected wires the dense top ignores (`dense_top_wire_px`).
+    pub tree_dense_top_wire_px: f64,
+    /// Whether the rows the dense top adds were checked against the images (`dense_top_verify`).
+    pub tree_dense_top_verify: bool,
     /// How far above its box (share of the box height) a tree's dense top may lie (`dense_top_pad`).
     pub tree_dense_top_pad: f64,
     /// The quantile of the crown points' distances taken as a tree's clearance (`clearance_quantile`).
@@ -248,9 +265,15 @@ pub struct ClearanceEval {
     /// Altitude error of the observed lowest points (independent of the ground model).
     pub conductor_lowest_alt_rmse_m: f64,
     pub clearance_rmse_m: f64,
+    /// Every measured tree's distance to its span's conductors against the truth (trees within 15 m of
+    /// a conductor, where the clearance decides something; NaN for recordings without per-tree truth).
+    pub tree_distance_rmse_m: f64,
     pub violations_true: usize,
     pub violations_found: usize,
     pub violations_missed: usize,
+    /// Of the missed: measured inside the required clearance, but in fewer sightings than an alarm
+    /// needs (shown as warnings).
+    pub violations_unconfirmed: usize,
     pub false_alarms: usize,
     pub mvcd_m: f64,
     pub required_m: f64,
@@ -626,6 +649,8 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
     cfg.trees.min_box_height_m = opt.min_box_height_m;
     cfg.trees.dense_top = opt.dense_top;
     cfg.trees.dense_top_bleed_px = opt.dense_top_bleed_px;
+    cfg.trees.dense_top_wire_px = opt.dense_top_wire_px;
+    cfg.trees.dense_top_verify = opt.dense_top_verify;
     cfg.trees.dense_top_pad = opt.dense_top_pad;
     cfg.trees.dense_crown_points = opt.dense_crown_points;
     cfg.clearance_quantile = opt.clearance_quantile;
@@ -806,6 +831,9 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
             top_z_err_m: None,
             ground_err_m: None,
             distance_m: None,
+            distance_true_m: num(t, "min_distance_to_conductor_m"),
+            distance_err_m: None,
+            closest_conductor_offset_m: None,
             severity: None,
             violating_true: violating.contains(&ti),
             frames: Vec::new(),
@@ -843,6 +871,12 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
                 tree_diagnostics(&mut s, stage.tree_sightings(e.id), &top_enu, rig.focal_px());
                 if let Some(c) = last.clearances.iter().find(|c| c.tree == e.id) {
                     s.distance_m = Some(c.distance_m);
+                    s.distance_err_m = s.distance_true_m.map(|d| c.distance_m - d);
+                    s.closest_conductor_offset_m = geodetic(&t["closest_conductor"]).map(|q| {
+                        let q = gframe.enu_from_geodetic(&q);
+                        let m = c.closest_conductor_enu;
+                        ((m[0] - q.x).powi(2) + (m[1] - q.y).powi(2) + (m[2] - q.z).powi(2)).sqrt()
+                    });
                     s.severity = Some(c.severity);
                 }
             }
@@ -875,6 +909,13 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
         .filter(|s| s.severity == Some(ClearanceSeverity::Violation))
         .map(|s| s.truth_id)
         .collect();
+    // True violations measured closer than required but seen too few times to raise the alarm
+    // (`min_sightings_alarm`): reported as warnings, not counted as found.
+    let unconfirmed = per_tree
+        .iter()
+        .filter(|s| s.violating_true && s.severity != Some(ClearanceSeverity::Violation))
+        .filter(|s| s.distance_m.is_some_and(|d| d < req.required_m))
+        .count();
     // A violation on an estimate that matches no true tree is a false alarm too.
     let unmatched_violations = last
         .clearances
@@ -1003,6 +1044,8 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
         tree_min_box_height_m: opt.min_box_height_m,
         tree_dense_top: opt.dense_top,
         tree_dense_top_bleed_px: opt.dense_top_bleed_px,
+        tree_dense_top_wire_px: opt.dense_top_wire_px,
+        tree_dense_top_verify: opt.dense_top_verify,
         tree_dense_top_pad: opt.dense_top_pad,
         clearance_quantile: opt.clearance_quantile,
         frames: n_frames,
@@ -1029,9 +1072,17 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
                 .collect::<Vec<_>>(),
         ),
         clearance_rmse_m: rmse(&cl_err),
+        tree_distance_rmse_m: rmse(
+            &per_tree
+                .iter()
+                .filter(|t| t.distance_true_m.is_some_and(|d| d <= 15.0))
+                .filter_map(|t| t.distance_err_m)
+                .collect::<Vec<_>>(),
+        ),
         violations_true: violating.len(),
         violations_found: found.intersection(&violating).count(),
         violations_missed: violating.difference(&found).count(),
+        violations_unconfirmed: unconfirmed,
         false_alarms: found.difference(&violating).count() + unmatched_violations,
         mvcd_m: req.mvcd_m,
         required_m: req.required_m,

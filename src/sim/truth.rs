@@ -64,6 +64,13 @@ pub struct TreeTruth {
     pub top_enu: [f64; 3],
     pub ground_alt_m: f64,
     pub height_m: f64,
+    /// The least 3-D distance from any of the tree's crown solids to any conductor of its span (conductor
+    /// radius subtracted), m: what a clearance measurement of this tree should find. None for a tree whose
+    /// span has no conductors.
+    pub min_distance_to_conductor_m: Option<f64>,
+    /// The conductor point where that distance is reached (WGS-84 and ENU).
+    pub closest_conductor: Option<Geodetic>,
+    pub closest_conductor_enu: Option<[f64; 3]>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -228,11 +235,13 @@ pub fn static_truth(
             }
         })
         .collect();
-    let trees = world
+    let trees: Vec<TreeTruth> = world
         .trees
         .iter()
         .map(|t| {
             let top = world.tree_top(t.id);
+            let all: Vec<_> = world.conductors.iter().collect();
+            let closest = tree_conductor_distance(t, &all);
             TreeTruth {
                 id: t.id,
                 kind: t.kind.clone(),
@@ -241,6 +250,9 @@ pub fn static_truth(
                 top_enu: arr(&top),
                 ground_alt_m: g(&t.base).alt_m,
                 height_m: t.height_m,
+                min_distance_to_conductor_m: closest.0.is_finite().then_some(closest.0),
+                closest_conductor: closest.1.map(|(_, p)| g(&p)),
+                closest_conductor_enu: closest.1.map(|(_, p)| arr(&p)),
             }
         })
         .collect();
@@ -274,32 +286,9 @@ pub fn static_truth(
                 (f64::INFINITY, None, None, None);
             let mut violating = Vec::new();
             for t in world.trees.iter().filter(|t| t.span == s) {
-                let mut tree_best = f64::INFINITY;
-                // A crown is ~100 clumps: bounding spheres skip the exact distances that cannot be the
-                // minimum (the same minimum, found without most of the ellipse iterations).
-                let spheres: Vec<(P3, f64)> = t.crown.iter().map(bounding_sphere).collect();
-                let (tc, tr) = spheres.iter().fold((t.base, 0.0f64), |(c0, r0), (c, r)| {
-                    (c0, r0.max((c - c0).norm() + r))
-                });
-                for c in &conds {
-                    for p in densify(&c.points, 0.1) {
-                        if (p - tc).norm() - tr - c.radius_m >= tree_best {
-                            continue; // no solid of this tree is nearer than its best so far
-                        }
-                        let mut m = f64::INFINITY;
-                        for (sh, (sc, sr)) in t.crown.iter().zip(&spheres) {
-                            if (p - sc).norm() - sr < m {
-                                m = m.min(sh.distance(&p));
-                            }
-                        }
-                        let d = m - c.radius_m;
-                        if d < tree_best {
-                            tree_best = d;
-                        }
-                        if d < best.0 {
-                            best = (d, Some(t.id), Some(c.phase), Some(p));
-                        }
-                    }
+                let (tree_best, at) = tree_conductor_distance(t, &conds);
+                if let Some((phase, p)) = at.filter(|_| tree_best < best.0) {
+                    best = (tree_best, Some(t.id), Some(phase), Some(p));
                 }
                 if tree_best < req {
                     violating.push(t.id);
@@ -325,6 +314,39 @@ pub fn static_truth(
         })
         .collect();
     (towers, insulators, trees, spans)
+}
+
+/// The least distance from any of a tree's crown solids to any of `conds` (conductor radius subtracted),
+/// and the conductor's phase and point where it is reached (infinite, None without conductors).
+fn tree_conductor_distance(
+    t: &super::scene::TreeInfo,
+    conds: &[&super::scene::ConductorInfo],
+) -> (f64, Option<(usize, P3)>) {
+    let mut tree_best = (f64::INFINITY, None);
+    // A crown is ~100 clumps: bounding spheres skip the exact distances that cannot be the
+    // minimum (the same minimum, found without most of the ellipse iterations).
+    let spheres: Vec<(P3, f64)> = t.crown.iter().map(bounding_sphere).collect();
+    let (tc, tr) = spheres.iter().fold((t.base, 0.0f64), |(c0, r0), (c, r)| {
+        (c0, r0.max((c - c0).norm() + r))
+    });
+    for c in conds {
+        for p in densify(&c.points, 0.1) {
+            if (p - tc).norm() - tr - c.radius_m >= tree_best.0 {
+                continue; // no solid of this tree is nearer than its best so far
+            }
+            let mut m = f64::INFINITY;
+            for (sh, (sc, sr)) in t.crown.iter().zip(&spheres) {
+                if (p - sc).norm() - sr < m {
+                    m = m.min(sh.distance(&p));
+                }
+            }
+            let d = m - c.radius_m;
+            if d < tree_best.0 {
+                tree_best = (d, Some((c.phase, p)));
+            }
+        }
+    }
+    tree_best
 }
 
 /// A sphere containing the shape (for distance lower bounds).

@@ -8,6 +8,7 @@
 //! per-tile disparity planes fitted to the images (`refine_ground_planes`). Must not touch: which regions are
 //! searched or how the points are used (`mod.rs`, `ground.rs`).
 
+use super::conductors::Curve2d;
 use super::trees::RegionPx;
 use super::VegetationError;
 use opencv::calib3d;
@@ -603,6 +604,55 @@ pub fn crown_top(
     Some((y, x_top))
 }
 
+/// Blank (no disparity) every pixel of `crop` within `radius_px` of a wire: `wires` are image polylines
+/// (left image pixels). SGBM gives a wire in front of or just above a crown the crown's disparity, and
+/// the crown's silhouette walk would climb it.
+pub fn blank_wires(crop: &mut DenseCrop, wires: &[Vec<[f64; 2]>], radius_px: f64) {
+    let [x0, y0, x1, y1] = crop.region;
+    let w = x1 - x0;
+    let r = radius_px.max(0.0);
+    let ri = r.ceil() as i32;
+    let mut blank_at = |px: f64, py: f64| {
+        if px < (x0 - ri) as f64
+            || px >= (x1 + ri) as f64
+            || py < (y0 - ri) as f64
+            || py >= (y1 + ri) as f64
+        {
+            return;
+        }
+        let (cx, cy) = (px.round() as i32, py.round() as i32);
+        for y in (cy - ri).max(y0)..(cy + ri + 1).min(y1) {
+            for x in (cx - ri).max(x0)..(cx + ri + 1).min(x1) {
+                if (x as f64 - px).hypot(y as f64 - py) <= r {
+                    crop.disparity_px[((y - y0) * w + (x - x0)) as usize] = f32::NAN;
+                }
+            }
+        }
+    };
+    for line in wires {
+        for seg in line.windows(2) {
+            let (a, b) = (seg[0], seg[1]);
+            let n = ((b[0] - a[0]).hypot(b[1] - a[1]) / 0.5)
+                .ceil()
+                .clamp(1.0, 1e5) as usize;
+            for k in 0..=n {
+                let f = k as f64 / n as f64;
+                blank_at(a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1]));
+            }
+        }
+    }
+}
+
+/// A wire detected in the left image as a polyline, its curve extended by `extend_px` past both ends
+/// (a detector often loses a wire where it crosses a textured crown).
+pub fn curve_polyline(c: &Curve2d, extend_px: f64) -> Vec<[f64; 2]> {
+    let (t0, t1) = (c.t_min - extend_px, c.t_max + extend_px);
+    let n = ((t1 - t0) / 4.0).ceil().clamp(1.0, 1e4) as usize;
+    (0..=n)
+        .map(|k| c.at(t0 + (t1 - t0) * k as f64 / n as f64))
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -829,5 +879,40 @@ mod tests {
         assert!((top - 60).abs() <= 2, "top row {top}");
         // The mean column of the top row's crown pixels lies on the block.
         assert!((120.0..=170.0).contains(&x), "top column {x}");
+    }
+
+    #[test]
+    fn wires_are_blanked_within_their_radius_only() {
+        let (w, h) = (60, 40);
+        let mut crop = DenseCrop {
+            region: [100, 200, 100 + w, 200 + h],
+            disparity_px: vec![5.0; (w * h) as usize],
+            min_disparity_px: 1.0,
+        };
+        // A wire from the crop's upper left, through it, out past its right edge.
+        blank_wires(
+            &mut crop,
+            &[vec![[90.0, 195.0], [130.0, 215.0], [200.0, 250.0]]],
+            3.0,
+        );
+        assert_eq!(crop.at(110, 205), None, "on the wire");
+        assert_eq!(crop.at(130, 218), None, "2.7 px beside it");
+        assert_eq!(crop.at(130, 222), Some(5.0), "6.3 px beside it");
+        assert_eq!(crop.at(101, 238), Some(5.0), "far from it");
+        // A polyline of a detected curve runs past its ends by the extension.
+        let c = Curve2d {
+            origin: [0.0, 0.0],
+            dir: [1.0, 0.0],
+            normal: [0.0, 1.0],
+            coeffs: [0.0, 0.0, 0.0],
+            t_min: 10.0,
+            t_max: 20.0,
+            points: Vec::new(),
+            rms_px: 0.0,
+            angle_rad: 0.0,
+        };
+        let line = curve_polyline(&c, 5.0);
+        assert_eq!(line.first().copied(), Some([5.0, 0.0]));
+        assert_eq!(line.last().copied(), Some([25.0, 0.0]));
     }
 }

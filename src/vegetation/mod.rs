@@ -250,6 +250,8 @@ struct TreeTrack {
     crown: Vec<Point3<f64>>,
     truth_id: Option<usize>,
     last_severity: ClearanceSeverity,
+    /// A "possible violation" notice went out for this tree (inside the requirement, not yet confirmed).
+    possible_noticed: bool,
     /// Ground points within this distance of the top are not kept: the crown hides the ground there
     /// (1.5 crown radii + 1 m, the largest over its sightings).
     mask_r_m: f64,
@@ -587,6 +589,37 @@ impl VegetationStage {
         };
         let t2 = std::time::Instant::now();
         out.ms_features = (t2 - t1).as_secs_f64() * 1e3;
+        // The conductors tracked so far, projected into this frame (for the dense top's wire blanking:
+        // the detector misses some wires in some frames, the demo's above tree 0 at frame 27).
+        let known_wires: Vec<Vec<[f64; 2]>> =
+            if self.cfg.trees.dense_top && self.cfg.trees.dense_top_wire_px > 0.0 {
+                let rect_from_ground = g.rotation.transpose();
+                let mut lines = Vec::new();
+                for cv in self.spans.curves() {
+                    let n = ((cv.s_max - cv.s_min) / 0.5).ceil().clamp(1.0, 1e4) as usize;
+                    let mut line: Vec<[f64; 2]> = Vec::new();
+                    for k in 0..=n {
+                        let s = cv.s_min + (cv.s_max - cv.s_min) * k as f64 / n as f64;
+                        let p = cv.point_at(s);
+                        let q = Point3::from(rect_from_ground * (p.coords - g.translation_m));
+                        // A piece behind (or at) the camera ends the polyline: no segment across it.
+                        match (q.z > 0.5)
+                            .then(|| self.rig.project_rect_left(&q))
+                            .flatten()
+                        {
+                            Some(px) => line.push([px.x, px.y]),
+                            None if !line.is_empty() => lines.push(std::mem::take(&mut line)),
+                            None => {}
+                        }
+                    }
+                    if !line.is_empty() {
+                        lines.push(line);
+                    }
+                }
+                lines
+            } else {
+                Vec::new()
+            };
         out.feature_matches = matches.len();
         // Matches per box as (u, v, d). Ground candidates: outside every padded box, below the camera,
         // near enough for a useful height, and not on this frame's conductors (a wire crossing textured
@@ -825,12 +858,64 @@ impl VegetationStage {
                 let core_row = dense_core_row(c, b, (d_lo, d_hi));
                 let start = top_px.map(|t| t.1.round() as i32).or(core_row);
                 let stop = (b.rect_px[1] - self.cfg.trees.dense_top_pad * bh).floor() as i32;
+                // The silhouette walk must not climb a wire at the crown's depth (a conductor above
+                // the veg corridor's tree 0 lifted its top 0.5 m, session 14).
+                let unwired;
+                let c_top = if self.cfg.trees.dense_top_wire_px > 0.0 {
+                    let mut m = c.clone();
+                    let ext = bw.max(bh);
+                    let mut lines: Vec<Vec<[f64; 2]>> = pc
+                        .left_curves
+                        .iter()
+                        .map(|k| dense::curve_polyline(k, ext))
+                        .collect();
+                    lines.extend(known_wires.iter().cloned());
+                    dense::blank_wires(&mut m, &lines, self.cfg.trees.dense_top_wire_px);
+                    unwired = m;
+                    &unwired
+                } else {
+                    c
+                };
                 if let Some((row, x)) =
-                    start.and_then(|s| dense::crown_top(c, (x0, x1), s, stop, (d_lo, d_hi), 2))
+                    start.and_then(|s| dense::crown_top(c_top, (x0, x1), s, stop, (d_lo, d_hi), 2))
                 {
-                    let row = row as f64 + self.cfg.trees.dense_top_bleed_px;
-                    if top_px.is_none_or(|t| row < t.1) {
-                        top_px = Some((x, row));
+                    let row_f = row as f64 + self.cfg.trees.dense_top_bleed_px;
+                    // What the walk added above the highest feature must match the images at the
+                    // crown's depth: SGBM carries a crown's disparity into weak grass texture above it
+                    // (the line flight's poplar 13 at 119 m: 1.6 m too high), where a fit to the images
+                    // leaves the crown's band or fails. Strips too small to fit are kept.
+                    let added_ok = match top_px {
+                        Some((_, y_feat)) if self.cfg.trees.dense_top_verify => {
+                            let strip: Vec<(i32, i32, f64)> = c_top
+                                .pixels()
+                                .filter(|(x, y, d)| {
+                                    *y >= row
+                                        && (*y as f64) < y_feat
+                                        && *x >= x0
+                                        && *x < x1
+                                        && in_band(*d)
+                                })
+                                .collect();
+                            if strip.len() < 64 {
+                                true
+                            } else {
+                                match dense::fit_patch_disparity(&lg, &rg, &strip) {
+                                    Ok(Some(d)) => in_band(d),
+                                    Ok(None) => false,
+                                    Err(e) => {
+                                        tracing::warn!(error = %e, "dense top check failed: top not raised");
+                                        false
+                                    }
+                                }
+                            }
+                        }
+                        _ => true,
+                    };
+                    if !added_ok {
+                        tracing::debug!(frame = inp.index, tree = ?b.truth_id, row, "dense top above the features does not fit the images at the crown's depth: not used");
+                    }
+                    if added_ok && top_px.is_none_or(|t| row_f < t.1) {
+                        top_px = Some((x, row_f));
                     }
                 }
                 // Dense crown points (every 3rd pixel) for the clearance's robust minimum distance.
@@ -992,6 +1077,7 @@ impl VegetationStage {
                         crown: Vec::new(),
                         truth_id: None,
                         last_severity: ClearanceSeverity::Ok,
+                        possible_noticed: false,
                         mask_r_m: 0.0,
                         log: Vec::new(),
                     });
@@ -1519,6 +1605,31 @@ impl VegetationStage {
                 });
             }
             t.last_severity = t.last_severity.max(c.severity);
+        }
+        // A tree measured inside the requirement but seen too few times to raise the alarm: the crew
+        // hears of it while still on site (pass it again to confirm), once per tree.
+        for c in out.clearances.iter().filter(|c| !c.confirmed) {
+            let t = &mut self.trees[c.tree];
+            if c.distance_m >= c.required_m
+                || t.possible_noticed
+                || t.last_severity == ClearanceSeverity::Violation
+            {
+                continue;
+            }
+            t.possible_noticed = true;
+            let te = &out.trees[c.tree];
+            out.alarms.push(Alarm {
+                t_us: out.t_us,
+                severity: Severity::Warning,
+                text: format!(
+                    "vegetation: possible violation, tree {:.1} m high is {:.1} m from a conductor (required {:.1} m), seen {} of the {} times an alarm needs: pass it again to confirm",
+                    te.height_m,
+                    c.distance_m,
+                    c.required_m,
+                    te.sightings,
+                    self.cfg.min_sightings_alarm
+                ),
+            });
         }
         let conf = |n: usize| (1.0 - 1.0 / (1.0 + n as f64)).min(0.99);
         for &id in &out.trees_seen {

@@ -253,7 +253,8 @@ pub struct TreeConfig {
     /// (`dense::fit_patch_disparity`) instead of their median (kept when the fit fails).
     pub top_depth_fit: bool,
     /// With dense disparities: look for the crown's silhouette top above the highest feature, up to
-    /// `dense_top_pad` of the box height above the box.
+    /// `dense_top_pad` of the box height above the box (on since session 15: a detector's boxes stop
+    /// short of thin tips and the features miss them; docs/vegetation.md, sessions 12–15).
     pub dense_top: bool,
     pub dense_top_pad: f64,
     /// With `dense_top`: rows the dense silhouette's top is moved down by. SGBM's 5-pixel window gives
@@ -261,6 +262,12 @@ pub struct TreeConfig {
     /// holds crown texture, so the dense top lies above the true silhouette (session 13's dense tops:
     /// +0.11 m on average on 20 oracle tops, ≈ 1.4 px at their 50–106 m).
     pub dense_top_bleed_px: f64,
+    /// With `dense_top`: the silhouette walk ignores pixels within this many pixels of a wire detected
+    /// in the left image (0: off). SGBM gives a wire at a crown's depth the crown's disparity.
+    pub dense_top_wire_px: f64,
+    /// With `dense_top`: the rows it adds above the highest feature must fit the images at the crown's
+    /// depth (`dense::fit_patch_disparity`), else the top stays at the feature.
+    pub dense_top_verify: bool,
     /// With `dense_top`: also add the crown's dense pixels (every 3rd) to its points for the clearance's
     /// robust minimum distance. Off: placed at the crown's one range they outnumber the features and
     /// moved the violating tree's 5th-percentile distance 0.13–0.35 m farther from the wire (session 13).
@@ -298,9 +305,11 @@ impl Default for TreeConfig {
             top_depth_from_top_rows: true,
             top_depth_features_first: false,
             top_depth_fit: true,
-            dense_top: false,
-            dense_top_pad: 0.0,
-            dense_top_bleed_px: 0.0,
+            dense_top: true,
+            dense_top_pad: 0.1,
+            dense_top_bleed_px: 1.5,
+            dense_top_wire_px: 8.0,
+            dense_top_verify: true,
             dense_crown_points: false,
             min_excess_green: 0.055,
             excess_green_quantile: 0.5,
