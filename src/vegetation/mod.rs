@@ -591,35 +591,37 @@ impl VegetationStage {
         out.ms_features = (t2 - t1).as_secs_f64() * 1e3;
         // The conductors tracked so far, projected into this frame (for the dense top's wire blanking:
         // the detector misses some wires in some frames, the demo's above tree 0 at frame 27).
-        let known_wires: Vec<Vec<[f64; 2]>> =
-            if self.cfg.trees.dense_top && self.cfg.trees.dense_top_wire_px > 0.0 {
-                let rect_from_ground = g.rotation.transpose();
-                let mut lines = Vec::new();
-                for cv in self.spans.curves() {
-                    let n = ((cv.s_max - cv.s_min) / 0.5).ceil().clamp(1.0, 1e4) as usize;
-                    let mut line: Vec<[f64; 2]> = Vec::new();
-                    for k in 0..=n {
-                        let s = cv.s_min + (cv.s_max - cv.s_min) * k as f64 / n as f64;
-                        let p = cv.point_at(s);
-                        let q = Point3::from(rect_from_ground * (p.coords - g.translation_m));
-                        // A piece behind (or at) the camera ends the polyline: no segment across it.
-                        match (q.z > 0.5)
-                            .then(|| self.rig.project_rect_left(&q))
-                            .flatten()
-                        {
-                            Some(px) => line.push([px.x, px.y]),
-                            None if !line.is_empty() => lines.push(std::mem::take(&mut line)),
-                            None => {}
-                        }
-                    }
-                    if !line.is_empty() {
-                        lines.push(line);
+        let known_wires: Vec<Vec<[f64; 2]>> = if self.cfg.trees.dense_top
+            && self.cfg.trees.dense_top_wire_px > 0.0
+            && !boxes.is_empty()
+        {
+            let rect_from_ground = g.rotation.transpose();
+            let mut lines = Vec::new();
+            for cv in self.spans.curves() {
+                let n = ((cv.s_max - cv.s_min) / 0.5).ceil().clamp(1.0, 1e4) as usize;
+                let mut line: Vec<[f64; 2]> = Vec::new();
+                for k in 0..=n {
+                    let s = cv.s_min + (cv.s_max - cv.s_min) * k as f64 / n as f64;
+                    let p = cv.point_at(s);
+                    let q = Point3::from(rect_from_ground * (p.coords - g.translation_m));
+                    // A piece behind (or at) the camera ends the polyline: no segment across it.
+                    match (q.z > 0.5)
+                        .then(|| self.rig.project_rect_left(&q))
+                        .flatten()
+                    {
+                        Some(px) => line.push([px.x, px.y]),
+                        None if !line.is_empty() => lines.push(std::mem::take(&mut line)),
+                        None => {}
                     }
                 }
-                lines
-            } else {
-                Vec::new()
-            };
+                if !line.is_empty() {
+                    lines.push(line);
+                }
+            }
+            lines
+        } else {
+            Vec::new()
+        };
         out.feature_matches = matches.len();
         // Matches per box as (u, v, d). Ground candidates: outside every padded box, below the camera,
         // near enough for a useful height, and not on this frame's conductors (a wire crossing textured
