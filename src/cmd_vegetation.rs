@@ -235,6 +235,10 @@ pub fn eval_clearance(a: EvalClearanceArgs) -> Result<()> {
             r.violations_unconfirmed.to_string(),
         ),
         (
+            "alarms raised (critical / warning)",
+            format!("{} / {}", r.alarms_critical, r.alarms_warning),
+        ),
+        (
             "  of them in view of the flight (found / in view)",
             format!(
                 "{} / {}",

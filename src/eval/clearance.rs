@@ -274,6 +274,10 @@ pub struct ClearanceEval {
     /// Of the missed: measured inside the required clearance, but in fewer sightings than an alarm
     /// needs (shown as warnings).
     pub violations_unconfirmed: usize,
+    /// Alarms the stage raised over the flight (what the crew hears): violation alarms, and warnings
+    /// (clearances worsening to the warning band, possible violations seen too few times).
+    pub alarms_critical: usize,
+    pub alarms_warning: usize,
     pub false_alarms: usize,
     pub mvcd_m: f64,
     pub required_m: f64,
@@ -715,6 +719,7 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
     let rectifier = rig.rectifier()?;
 
     let (mut n_frames, mut no_pose, mut ms) = (0usize, 0usize, 0.0);
+    let (mut alarms_critical, mut alarms_warning) = (0usize, 0usize);
     let mut ms_parts = [0.0; 3];
     let mut last = None;
     let picked = frames
@@ -753,6 +758,14 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
                 ground_from_rect: g,
             })
             .map_err(|e| bad(format!("frame {idx}: {e}")))?;
+        for a in &out.alarms {
+            tracing::debug!(frame = idx, severity = ?a.severity, text = %a.text, "vegetation alarm");
+            match a.severity {
+                crate::journal::Severity::Critical => alarms_critical += 1,
+                crate::journal::Severity::Warning => alarms_warning += 1,
+                crate::journal::Severity::Info => {}
+            }
+        }
         tracing::debug!(
             frame = idx,
             left = out.conductors_left,
@@ -1083,6 +1096,8 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
         violations_found: found.intersection(&violating).count(),
         violations_missed: violating.difference(&found).count(),
         violations_unconfirmed: unconfirmed,
+        alarms_critical,
+        alarms_warning,
         false_alarms: found.difference(&violating).count() + unmatched_violations,
         mvcd_m: req.mvcd_m,
         required_m: req.required_m,
