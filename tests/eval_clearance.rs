@@ -40,6 +40,24 @@ fn eval_clearance_reports_the_keys_and_finds_a_violating_tree() {
     }
     assert_eq!(v["tree_boxes_oracle"], true);
     assert!(v["tree_boxes"].as_str().unwrap().contains("oracle"));
+    // Each tree's distance against the truth's per-tree clearance (a fresh recording has it), and what
+    // the crew heard: the violation found raised a critical alarm.
+    let near: Vec<&serde_json::Value> = v["per_tree"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|t| t["distance_m"].is_f64())
+        .collect();
+    assert!(
+        near.iter().all(|t| t["distance_true_m"].is_f64()),
+        "per-tree true distance missing: {near:?}"
+    );
+    assert!(v["tree_distance_rmse_m"].is_f64(), "{v}");
+    assert!(v["violations_unconfirmed"].is_u64(), "{v}");
+    assert!(
+        v["alarms_critical"].as_u64().unwrap() >= v["violations_found"].as_u64().unwrap(),
+        "{v}"
+    );
     assert_eq!(v["violations_true"], 3, "{v}");
     assert!(v["trees"].as_u64().unwrap() >= 2, "{v}");
     assert!(

@@ -97,7 +97,7 @@ pub fn distorted_rig(dist: &[f64]) -> Result<StereoRig> {
 
 /// Bumped whenever the renderer, flight or truth change what a recording contains, so `--reuse` and
 /// `linescout demo` do not keep a folder made by older code.
-pub const OUTPUT_VERSION: u32 = 9;
+pub const OUTPUT_VERSION: u32 = 10;
 
 /// Options of one recording.
 #[derive(Debug, Clone)]
