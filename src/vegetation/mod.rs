@@ -589,15 +589,17 @@ impl VegetationStage {
         };
         let t2 = std::time::Instant::now();
         out.ms_features = (t2 - t1).as_secs_f64() * 1e3;
-        // The conductors tracked so far, projected into this frame (for the dense top's wire blanking:
-        // the detector misses some wires in some frames, the demo's above tree 0 at frame 27).
+        // The span curves with this frame's conductors added: nothing below changes the tracks, so the
+        // summary reuses them. Projected into this frame they are the dense top's known wires (the
+        // detector misses some wires in some frames, the demo's above tree 0 at frame 27).
+        let curves = self.spans.curves();
         let known_wires: Vec<Vec<[f64; 2]>> = if self.cfg.trees.dense_top
             && self.cfg.trees.dense_top_wire_px > 0.0
             && !boxes.is_empty()
         {
             let rect_from_ground = g.rotation.transpose();
             let mut lines = Vec::new();
-            for cv in self.spans.curves() {
+            for cv in &curves {
                 let n = ((cv.s_max - cv.s_min) / 0.5).ceil().clamp(1.0, 1e4) as usize;
                 let mut line: Vec<[f64; 2]> = Vec::new();
                 for k in 0..=n {
@@ -866,13 +868,14 @@ impl VegetationStage {
                 let c_top = if self.cfg.trees.dense_top_wire_px > 0.0 {
                     let mut m = c.clone();
                     let ext = bw.max(bh);
-                    let mut lines: Vec<Vec<[f64; 2]>> = pc
+                    let seen: Vec<Vec<[f64; 2]>> = pc
                         .left_curves
                         .iter()
                         .map(|k| dense::curve_polyline(k, ext))
                         .collect();
-                    lines.extend(known_wires.iter().cloned());
-                    dense::blank_wires(&mut m, &lines, self.cfg.trees.dense_top_wire_px);
+                    let r_px = self.cfg.trees.dense_top_wire_px;
+                    dense::blank_wires(&mut m, &seen, r_px);
+                    dense::blank_wires(&mut m, &known_wires, r_px);
                     unwired = m;
                     &unwired
                 } else {
@@ -1128,7 +1131,7 @@ impl VegetationStage {
         if self.cfg.dense {
             out.ground_points += self.ground.len().saturating_sub(n_ground_before);
         }
-        self.summarise(&mut out, &tracks_seen);
+        self.summarise(&mut out, &tracks_seen, curves);
         self.last_spans = out.spans.clone();
         out.ms = t0.elapsed().as_secs_f64() * 1e3;
         out.ms_rest = t2.elapsed().as_secs_f64() * 1e3;
@@ -1576,8 +1579,14 @@ impl VegetationStage {
         out
     }
 
-    fn summarise(&mut self, out: &mut VegetationOut, tracks_seen: &[usize]) {
-        out.spans = self.spans.curves();
+    /// `curves`: the span tracker's curves after this frame's conductors (`SpanTracker::curves`).
+    fn summarise(
+        &mut self,
+        out: &mut VegetationOut,
+        tracks_seen: &[usize],
+        curves: Vec<SpanCurve>,
+    ) {
+        out.spans = curves;
         out.trees = self.tree_estimates();
         out.clearances = self.clearances(&out.spans, &out.trees);
         // Alarms when a tree's clearance gets worse than it was; sightings for what this frame updated.
