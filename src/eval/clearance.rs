@@ -145,7 +145,7 @@ pub struct TreeScore {
     pub top_z_err_m: Option<f64>,
     pub ground_err_m: Option<f64>,
     pub distance_m: Option<f64>,
-    /// The tree's true least distance to its span's conductors (`ground_truth.json` trees'
+    /// The tree's true least distance to any conductor of the line (`ground_truth.json` trees'
     /// `min_distance_to_conductor_m`; absent in recordings older than it) and the measured one's error.
     pub distance_true_m: Option<f64>,
     pub distance_err_m: Option<f64>,
@@ -265,7 +265,7 @@ pub struct ClearanceEval {
     /// Altitude error of the observed lowest points (independent of the ground model).
     pub conductor_lowest_alt_rmse_m: f64,
     pub clearance_rmse_m: f64,
-    /// Every measured tree's distance to its span's conductors against the truth (trees within 15 m of
+    /// Every measured tree's distance to the nearest conductor against the truth (trees within 15 m of
     /// a conductor, where the clearance decides something; NaN for recordings without per-tree truth).
     pub tree_distance_rmse_m: f64,
     pub violations_true: usize,
@@ -886,9 +886,8 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
                     s.distance_m = Some(c.distance_m);
                     s.distance_err_m = s.distance_true_m.map(|d| c.distance_m - d);
                     s.closest_conductor_offset_m = geodetic(&t["closest_conductor"]).map(|q| {
-                        let q = gframe.enu_from_geodetic(&q);
-                        let m = c.closest_conductor_enu;
-                        ((m[0] - q.x).powi(2) + (m[1] - q.y).powi(2) + (m[2] - q.z).powi(2)).sqrt()
+                        (Point3::from(c.closest_conductor_enu) - gframe.enu_from_geodetic(&q))
+                            .norm()
                     });
                     s.severity = Some(c.severity);
                 }

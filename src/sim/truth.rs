@@ -64,9 +64,9 @@ pub struct TreeTruth {
     pub top_enu: [f64; 3],
     pub ground_alt_m: f64,
     pub height_m: f64,
-    /// The least 3-D distance from any of the tree's crown solids to any conductor of its span (conductor
-    /// radius subtracted), m: what a clearance measurement of this tree should find. None for a tree whose
-    /// span has no conductors.
+    /// The least 3-D distance from any of the tree's crown solids to any conductor of the line, of any span
+    /// (conductor radius subtracted), m: what a clearance measurement of this tree should find. None for a
+    /// scene without conductors.
     pub min_distance_to_conductor_m: Option<f64>,
     /// The conductor point where that distance is reached (WGS-84 and ENU).
     pub closest_conductor: Option<Geodetic>,
@@ -235,13 +235,13 @@ pub fn static_truth(
             }
         })
         .collect();
+    let all_conductors: Vec<_> = world.conductors.iter().collect();
     let trees: Vec<TreeTruth> = world
         .trees
         .iter()
         .map(|t| {
             let top = world.tree_top(t.id);
-            let all: Vec<_> = world.conductors.iter().collect();
-            let closest = tree_conductor_distance(t, &all);
+            let closest = tree_conductor_distance(t, &all_conductors);
             TreeTruth {
                 id: t.id,
                 kind: t.kind.clone(),
