@@ -57,8 +57,8 @@ pub struct EvalClearanceArgs {
     /// carries the crown's disparity into the rows just above it).
     #[arg(long, default_value_t = linescout::vegetation::trees::TreeConfig::default().dense_top_bleed_px)]
     dense_top_bleed_px: f64,
-    /// The dense top: pixels around the wires detected in the left image that the silhouette walk
-    /// ignores (0: off).
+    /// The dense top: pixels around the wires (detected in the left image, or tracked and projected into
+    /// it) that the silhouette walk ignores (0: off).
     #[arg(long, default_value_t = linescout::vegetation::trees::TreeConfig::default().dense_top_wire_px)]
     dense_top_wire_px: f64,
     /// The dense top: do not check the rows it adds above the highest feature against the images.

@@ -262,8 +262,9 @@ pub struct TreeConfig {
     /// holds crown texture, so the dense top lies above the true silhouette (session 13's dense tops:
     /// +0.11 m on average on 20 oracle tops, ≈ 1.4 px at their 50–106 m).
     pub dense_top_bleed_px: f64,
-    /// With `dense_top`: the silhouette walk ignores pixels within this many pixels of a wire detected
-    /// in the left image (0: off). SGBM gives a wire at a crown's depth the crown's disparity.
+    /// With `dense_top`: the silhouette walk ignores pixels within this many pixels of a wire — one
+    /// detected in this frame's left image or a tracked span curve projected into it (0: off). SGBM gives
+    /// a wire at a crown's depth the crown's disparity.
     pub dense_top_wire_px: f64,
     /// With `dense_top`: the rows it adds above the highest feature must fit the images at the crown's
     /// depth (`dense::fit_patch_disparity`), else the top stays at the feature.
