@@ -98,6 +98,8 @@ fn views_and_curves(check_curves: bool) {
     let mut views_matched = 0;
     // Views in which each wire was matched as a plausible conductor: a span curve needs two.
     let mut views_of_wire = vec![std::collections::BTreeSet::new(); wires.len()];
+    // East extents of each wire's plausible matched conductors: which views saw its lowest point.
+    let mut extents_of_wire: Vec<Vec<(f64, f64)>> = vec![Vec::new(); wires.len()];
     for (k, cam_s) in [-25.0, 5.0, 35.0].iter().enumerate() {
         // Camera 9 m south of the first wire, 20 m up, looking east along the span, yawed 12° towards the
         // wires and pitched 4° down. ground_from_rect = [e | n | u] of the camera axes (x right, y down, z fwd).
@@ -187,6 +189,7 @@ fn views_and_curves(check_curves: bool) {
                 let (s0, s1) = pts
                     .iter()
                     .fold((f64::MAX, f64::MIN), |a, p| (a.0.min(p.x), a.1.max(p.x)));
+                extents_of_wire[wi].push((s0, s1));
                 eprintln!(
                     "view {k}: conductor of {} points, e {s0:.1}..{s1:.1}, n {:.1} → track {tr:?}",
                     pts.len(),
@@ -213,13 +216,24 @@ fn views_and_curves(check_curves: bool) {
         !joinable.is_empty(),
         "no wire was matched in two views: {views_of_wire:?}"
     );
-    for (w, low) in joinable.iter().map(|&i| (&wires[i], &true_low[i])) {
+    // A wire whose lowest point (mid-span) lay in none of its views is extrapolated there, and must say so;
+    // at least one joined wire must have been seen at its lowest point.
+    let seen_lowest = |i: usize| {
+        extents_of_wire[i]
+            .iter()
+            .any(|&(a, b)| a <= l / 2.0 && l / 2.0 <= b)
+    };
+    assert!(
+        joinable.iter().any(|&i| seen_lowest(i)),
+        "no joined wire was seen at its lowest point: {extents_of_wire:?}"
+    );
+    for (i, w, low) in joinable.iter().map(|&i| (i, &wires[i], &true_low[i])) {
         let c = curves
             .iter()
             .filter(|c| (c.lowest_enu[1] - w.0).abs() < 1.0)
             .max_by_key(|c| c.points)
             .unwrap_or_else(|| panic!("no curve for the wire at y = {}: {curves:?}", w.0));
-        assert!(c.lowest_observed, "{c:?}");
+        assert_eq!(c.lowest_observed, seen_lowest(i), "{c:?}");
         assert!(
             (c.lowest_enu[2] - low).abs() < 0.15,
             "lowest point height {} vs {low}: {c:?}",

@@ -193,45 +193,45 @@ fn ridge_mask(gray: &Mat, k: i32, k_sigma: f64) -> Result<Mat, LinesError> {
     let (r, t) = ridge_response(gray, k, k_sigma)?;
     let mut mask = Mat::default();
     imgproc::threshold(&r, &mut mask, t.min(250.0), 255.0, imgproc::THRESH_BINARY)?;
-    Ok(mask)
+    let mut mask8 = Mat::default();
+    mask.convert_to(&mut mask8, CV_8U, 1.0, 0.0)?;
+    Ok(mask8)
 }
 
-/// Thin-ridge response (CV_8U: the larger of the black and white top-hats of a lightly blurred image, with a
+/// Thin-ridge response (CV_32F: the larger of the black and white top-hats of a lightly blurred image, with a
 /// `k`-pixel elliptic kernel) and its robust detection threshold, median + `k_sigma` · 1.4826 · MAD of the
 /// response. The 2-D detector and the vegetation stage's curve refinement share it, so both see the same ridges.
+///
+/// The response is kept in floating point: on 8-bit grey levels a textured background's MAD is 1 or 2
+/// levels, and that step alone doubled the threshold between neighbouring frames of one flight (the wires of
+/// one frame passed, the next frame's did not).
 pub fn ridge_response(gray: &Mat, k: i32, k_sigma: f64) -> Result<(Mat, f64), LinesError> {
+    let mut grayf = Mat::default();
+    gray.convert_to(&mut grayf, cv::CV_32F, 1.0, 0.0)?;
     let mut blur = Mat::default();
-    imgproc::gaussian_blur_def(gray, &mut blur, Size::new(3, 3), 0.8)?;
+    imgproc::gaussian_blur_def(&grayf, &mut blur, Size::new(3, 3), 0.8)?;
     let kernel = imgproc::get_structuring_element_def(imgproc::MORPH_ELLIPSE, Size::new(k, k))?;
     let (mut bh, mut th, mut r) = (Mat::default(), Mat::default(), Mat::default());
     imgproc::morphology_ex_def(&blur, &mut bh, imgproc::MORPH_BLACKHAT, &kernel)?;
     imgproc::morphology_ex_def(&blur, &mut th, imgproc::MORPH_TOPHAT, &kernel)?;
     cv::max(&bh, &th, &mut r)?;
-    let mut hist = [0u64; 256];
-    let data = r.data_bytes()?;
-    for &v in data {
-        hist[v as usize] += 1;
+    let data = r.data_typed::<f32>()?;
+    // Median and MAD from a regular subsample (every `step`-th pixel, ≥ 250 k of them): the same statistic
+    // to well below a grey level, at a fraction of the selection's cost on full-resolution frames.
+    let step = (data.len() / 250_000).max(1);
+    let mut v: Vec<f32> = data.iter().step_by(step).copied().collect();
+    if v.is_empty() {
+        return Err(LinesError::EmptyImage);
     }
-    let n = data.len() as u64;
-    // The first grey level whose cumulative count reaches ⌊q·n⌋.
-    let pct = |hist: &[u64; 256], q: f64| -> f64 {
-        let target = (q * n as f64) as u64;
-        let mut acc = 0;
-        for (i, c) in hist.iter().enumerate() {
-            acc += c;
-            if acc >= target {
-                return i as f64;
-            }
-        }
-        255.0
-    };
-    let med = pct(&hist, 0.5);
-    let mut dev = [0u64; 256];
-    for (i, c) in hist.iter().enumerate() {
-        dev[(i as f64 - med).abs() as usize] += c;
+    let mid = v.len() / 2;
+    let med = *v.select_nth_unstable_by(mid, f32::total_cmp).1;
+    for x in &mut v {
+        *x = (*x - med).abs();
     }
-    let mad = pct(&dev, 0.5).max(1.0);
-    Ok((r, med + k_sigma * 1.4826 * mad))
+    // At least one grey level: on smooth frames (sky, the take-off pad) the MAD falls to a fraction of a
+    // level and the sensor's noise would pass.
+    let mad = (*v.select_nth_unstable_by(mid, f32::total_cmp).1 as f64).max(1.0);
+    Ok((r, med as f64 + k_sigma * 1.4826 * mad))
 }
 
 fn normal_form(s: &[f64; 4]) -> (f64, f64) {

@@ -4,7 +4,8 @@
 //! 2. Each is refined to its wire centreline: samples every `sample_step_px` along the line, the peak of a
 //!    thin-ridge response (max of top-hat and black-hat) across it with a sub-pixel parabola, and a robust
 //!    quadratic of the normal offset along the line — the 2-D curve (a catenary's slight bend included).
-//!    Two boundary lines of one wide wire refine onto the same centreline and are merged.
+//!    Two boundary lines of one wide wire refine onto the same centreline and are merged. Each curve is
+//!    traced past its ends along the ridge while one quadratic holds it, and pieces of one wire are joined.
 //! 3. Matching: a point on a left curve defines its epipolar line (the same row in the rectified right
 //!    image); its partner is where that row crosses the same conductor's right curve. Which right curve is
 //!    "the same conductor" is decided per pair of curves by slope (|Δθ|), the share of rows whose crossing
@@ -13,8 +14,9 @@
 //!    a monotone assignment (dynamic programming) preserves.
 //! 4. Every matched point is triangulated (`StereoRig::disparity_to_point_rect`).
 //!
-//! Conductors within `min_row_angle_deg` of the image rows are skipped: their epipolar crossings are
-//! ill-conditioned (a 0.2 px error across the wire becomes 0.2 / tan θ px of disparity).
+//! Curve points whose tangent lies within `min_row_angle_deg` of the image rows are not matched: their
+//! epipolar crossings are ill-conditioned (a 0.2 px error across the wire becomes 0.2 / tan θ px of
+//! disparity).
 
 use super::VegetationError;
 use crate::lines::{Conductor, LineDetector};
@@ -46,6 +48,11 @@ pub struct ConductorConfig {
     pub min_match_share: f64,
     /// Per-point disparity 1-σ used for the 3-D covariance (px).
     pub sigma_disparity_px: f64,
+    /// Each refined curve is traced past its detected ends along the ridge (a sagging wire leaves a straight
+    /// Hough segment within a short run): the largest gap bridged (px; 0 turns tracing off) and the search
+    /// half-width around the predicted centre (px).
+    pub trace_max_gap_px: f64,
+    pub trace_search_half_px: i32,
 }
 
 impl Default for ConductorConfig {
@@ -54,14 +61,16 @@ impl Default for ConductorConfig {
             sample_step_px: 3.0,
             search_half_px: 4,
             ridge_kernel_px: 7,
-            ridge_k_sigma: 3.0,
+            ridge_k_sigma: 2.5,
             fit_residual_px: 0.8,
             min_points: 10,
             min_row_angle_deg: 8.0,
-            max_dtheta_deg: 4.0,
+            max_dtheta_deg: 8.0,
             disparity_residual_px: 0.6,
             min_match_share: 0.5,
             sigma_disparity_px: 0.25,
+            trace_max_gap_px: 24.0,
+            trace_search_half_px: 2,
         }
     }
 }
@@ -93,6 +102,11 @@ impl Curve2d {
 
     /// x where the curve crosses row `y` inside its extent (± `slack` along the curve), if it does.
     pub fn x_at_row(&self, y: f64, slack: f64) -> Option<f64> {
+        self.t_at_row(y, slack).map(|t| self.at(t)[0])
+    }
+
+    /// The curve parameter where it crosses row `y` inside its extent (± `slack`), if it does.
+    pub fn t_at_row(&self, y: f64, slack: f64) -> Option<f64> {
         let (lo, hi) = (self.t_min - slack, self.t_max + slack);
         let f = |t: f64| self.at(t)[1] - y;
         let (mut a, mut b) = (lo, hi);
@@ -114,7 +128,25 @@ impl Curve2d {
                 break;
             }
         }
-        Some(self.at(0.5 * (a + b))[0])
+        Some(0.5 * (a + b))
+    }
+
+    /// Points whose local tangent is at least `min_sin` (sine of the angle) away from the image rows.
+    pub fn steep_points(&self, min_sin: f64) -> impl Iterator<Item = &[f64; 2]> + '_ {
+        self.points.iter().filter(move |p| {
+            let t = (p[0] - self.origin[0]) * self.dir[0] + (p[1] - self.origin[1]) * self.dir[1];
+            self.tangent_angle(t).sin().abs() >= min_sin
+        })
+    }
+
+    /// Image angle of the curve's tangent at `t`, [0, π).
+    pub fn tangent_angle(&self, t: f64) -> f64 {
+        let s = self.coeffs[1] + 2.0 * self.coeffs[2] * t;
+        let d = [
+            self.dir[0] + s * self.normal[0],
+            self.dir[1] + s * self.normal[1],
+        ];
+        d[1].atan2(d[0]).rem_euclid(std::f64::consts::PI)
     }
 
     /// x of the curve's straight chord at row `y` (extrapolated): for ordering conductors.
@@ -166,10 +198,7 @@ fn to_gray(img: &Mat) -> Result<Mat, VegetationError> {
 
 /// Thin-ridge response (CV_32F) and its detection threshold: the 2-D line detector's own ridge response.
 fn ridge_response(gray: &Mat, k: i32, k_sigma: f64) -> Result<(Mat, f64), VegetationError> {
-    let (r, thresh) = crate::lines::ridge_response(gray, k, k_sigma)?;
-    let mut rf = Mat::default();
-    r.convert_to(&mut rf, cv::CV_32F, 1.0, 0.0)?;
-    Ok((rf, thresh))
+    Ok(crate::lines::ridge_response(gray, k, k_sigma)?)
 }
 
 fn bilinear(m: &Mat, x: f64, y: f64) -> Option<f64> {
@@ -227,63 +256,36 @@ pub fn refine_curve(
     if len < cfg.sample_step_px * cfg.min_points as f64 {
         return None;
     }
-    let r = cfg.search_half_px;
+    let frame = LineFrame {
+        origin,
+        dir,
+        normal,
+    };
     let (mut ts, mut os) = (Vec::new(), Vec::new());
     let mut t = 0.0;
     while t <= len {
-        let base = [origin[0] + t * dir[0], origin[1] + t * dir[1]];
-        let vals: Vec<Option<f64>> = (-r - 1..=r + 1)
-            .map(|k| bilinear(resp, base[0] + k as f64 * ct, base[1] + k as f64 * st))
-            .collect();
-        if vals.iter().all(|v| v.is_some()) {
-            let v: Vec<f64> = vals.into_iter().flatten().collect();
-            // Peak among the inner offsets (the outer two only serve the parabola).
-            let (mut bi, mut bv) = (1usize, f64::MIN);
-            for (i, &x) in v.iter().enumerate().take(v.len() - 1).skip(1) {
-                if x > bv {
-                    bv = x;
-                    bi = i;
-                }
-            }
-            if bv > thresh && bi > 1 && bi < v.len() - 2 {
-                let (a, b, cc) = (v[bi - 1], v[bi], v[bi + 1]);
-                let den = a - 2.0 * b + cc;
-                let sub = if den.abs() > 1e-9 {
-                    (0.5 * (a - cc) / den).clamp(-0.5, 0.5)
-                } else {
-                    0.0
-                };
-                ts.push(t);
-                os.push((bi as f64 - (r + 1) as f64) + sub);
-            }
+        // A sample whose window leaves the image is skipped (the piece may start at the border).
+        if let Ok(Some(o)) = ridge_peak(resp, thresh, &frame, t, 0.0, cfg.search_half_px) {
+            ts.push(t);
+            os.push(o);
         }
         t += cfg.sample_step_px;
     }
-    // Robust fit: refit on inliers twice.
-    let mut keep: Vec<bool> = vec![true; ts.len()];
-    let mut coeffs = [0.0; 3];
-    for round in 0..3 {
-        let (kt, ko): (Vec<f64>, Vec<f64>) = ts
-            .iter()
-            .zip(&os)
-            .zip(&keep)
-            .filter(|(_, k)| **k)
-            .map(|((t, o), _)| (*t, *o))
-            .unzip();
-        if kt.len() < cfg.min_points {
-            return None;
-        }
-        coeffs = fit_quadratic(&kt, &ko)?;
-        let tol = if round == 0 {
-            2.0 * cfg.fit_residual_px
-        } else {
-            cfg.fit_residual_px
-        };
-        for i in 0..ts.len() {
-            let e = os[i] - (coeffs[0] + coeffs[1] * ts[i] + coeffs[2] * ts[i] * ts[i]);
-            keep[i] = e.abs() <= tol;
-        }
-    }
+    let (coeffs, keep) = robust_quadratic(&ts, &os, cfg)?;
+    let (mut ts, mut os): (Vec<f64>, Vec<f64>) = ts
+        .iter()
+        .zip(&os)
+        .zip(&keep)
+        .filter(|(_, k)| **k)
+        .map(|((t, o), _)| (*t, *o))
+        .unzip();
+    let (coeffs, keep) = if cfg.trace_max_gap_px > 0.0 {
+        let before = trace_ridge(resp, thresh, &frame, &ts, &os, -1.0, cfg);
+        let after = trace_ridge(resp, thresh, &frame, &ts, &os, 1.0, cfg);
+        grow_fit(&mut ts, &mut os, coeffs, &before, &after, cfg)?
+    } else {
+        (coeffs, vec![true; ts.len()])
+    };
     let inl: Vec<usize> = (0..ts.len()).filter(|&i| keep[i]).collect();
     if inl.len() < cfg.min_points {
         return None;
@@ -305,6 +307,217 @@ pub fn refine_curve(
     };
     curve.points = inl.iter().map(|&i| curve.at(ts[i])).collect();
     Some(curve)
+}
+
+/// Robust quadratic of the normal offsets: fitted on all samples, then twice on the inliers (2× and 1× the
+/// residual tolerance). The coefficients and which samples are inliers.
+fn robust_quadratic(
+    ts: &[f64],
+    os: &[f64],
+    cfg: &ConductorConfig,
+) -> Option<([f64; 3], Vec<bool>)> {
+    let mut keep: Vec<bool> = vec![true; ts.len()];
+    let mut coeffs = [0.0; 3];
+    for round in 0..3 {
+        let (kt, ko): (Vec<f64>, Vec<f64>) = ts
+            .iter()
+            .zip(os)
+            .zip(&keep)
+            .filter(|(_, k)| **k)
+            .map(|((t, o), _)| (*t, *o))
+            .unzip();
+        if kt.len() < cfg.min_points {
+            return None;
+        }
+        coeffs = fit_quadratic(&kt, &ko)?;
+        let tol = if round == 0 {
+            2.0 * cfg.fit_residual_px
+        } else {
+            cfg.fit_residual_px
+        };
+        for i in 0..ts.len() {
+            let e = os[i] - (coeffs[0] + coeffs[1] * ts[i] + coeffs[2] * ts[i] * ts[i]);
+            keep[i] = e.abs() <= tol;
+        }
+    }
+    Some((coeffs, keep))
+}
+
+/// The straight line a conductor was detected on: `p = origin + t·dir + o·normal`.
+struct LineFrame {
+    origin: [f64; 2],
+    dir: [f64; 2],
+    normal: [f64; 2],
+}
+
+/// Sub-pixel ridge peak across the line at `t` within ±`r` px of the offset `o_pred`: the offset, if the
+/// peak passes `thresh` and lies inside the window; `Err(())` when the window leaves the image.
+fn ridge_peak(
+    resp: &Mat,
+    thresh: f64,
+    frame: &LineFrame,
+    t: f64,
+    o_pred: f64,
+    r: i32,
+) -> Result<Option<f64>, ()> {
+    let base = [
+        frame.origin[0] + t * frame.dir[0] + o_pred * frame.normal[0],
+        frame.origin[1] + t * frame.dir[1] + o_pred * frame.normal[1],
+    ];
+    let mut v = Vec::with_capacity((2 * r + 3) as usize);
+    for k in -r - 1..=r + 1 {
+        let x = base[0] + k as f64 * frame.normal[0];
+        let y = base[1] + k as f64 * frame.normal[1];
+        v.push(bilinear(resp, x, y).ok_or(())?);
+    }
+    let (mut bi, mut bv) = (1usize, f64::MIN);
+    for (i, &x) in v.iter().enumerate().take(v.len() - 1).skip(1) {
+        if x > bv {
+            bv = x;
+            bi = i;
+        }
+    }
+    if bv <= thresh || bi <= 1 || bi >= v.len() - 2 {
+        return Ok(None);
+    }
+    let (a, b, c) = (v[bi - 1], v[bi], v[bi + 1]);
+    let den = a - 2.0 * b + c;
+    let sub = if den.abs() > 1e-9 {
+        (0.5 * (a - c) / den).clamp(-0.5, 0.5)
+    } else {
+        0.0
+    };
+    Ok(Some(o_pred + (bi as f64 - (r + 1) as f64) + sub))
+}
+
+/// Follow the ridge from the end of a refined piece (`side` −1: before its first sample, +1: after its
+/// last) in steps of `sample_step_px`, each step predicted by a quadratic of the nearest 30 accepted
+/// samples (refitted every 4), until the ridge is missing for more than `trace_max_gap_px` or the image
+/// ends. The samples found, as (t, offset).
+fn trace_ridge(
+    resp: &Mat,
+    thresh: f64,
+    frame: &LineFrame,
+    ts: &[f64],
+    os: &[f64],
+    side: f64,
+    cfg: &ConductorConfig,
+) -> Vec<(f64, f64)> {
+    const WINDOW: usize = 30;
+    let n = ts.len();
+    if n < cfg.min_points {
+        return Vec::new();
+    }
+    // The window: the WINDOW samples nearest this end (ts is sorted ascending).
+    let mut win: std::collections::VecDeque<(f64, f64)> = if side > 0.0 {
+        (n.saturating_sub(WINDOW)..n)
+            .map(|i| (ts[i], os[i]))
+            .collect()
+    } else {
+        (0..n.min(WINDOW)).rev().map(|i| (ts[i], os[i])).collect()
+    };
+    let fit = |win: &std::collections::VecDeque<(f64, f64)>| {
+        let (wt, wo): (Vec<f64>, Vec<f64>) = win.iter().copied().unzip();
+        fit_quadratic(&wt, &wo)
+    };
+    let Some(mut coeffs) = fit(&win) else {
+        return Vec::new();
+    };
+    let step = cfg.sample_step_px * side;
+    let max_miss = (cfg.trace_max_gap_px / cfg.sample_step_px).ceil() as usize;
+    let mut t = if side > 0.0 { ts[n - 1] } else { ts[0] };
+    let (mut out, mut misses, mut since_fit) = (Vec::new(), 0usize, 0usize);
+    // A wire crosses the image at most once: the image diagonal bounds the walk.
+    let max_steps = ((resp.cols() as f64).hypot(resp.rows() as f64) / cfg.sample_step_px) as usize;
+    for _ in 0..max_steps {
+        t += step;
+        let o_pred = coeffs[0] + coeffs[1] * t + coeffs[2] * t * t;
+        match ridge_peak(resp, thresh, frame, t, o_pred, cfg.trace_search_half_px) {
+            Err(()) => break,
+            Ok(Some(o)) => {
+                out.push((t, o));
+                misses = 0;
+                if win.len() == WINDOW {
+                    win.pop_back();
+                }
+                win.push_front((t, o));
+                since_fit += 1;
+                if since_fit == 4 {
+                    since_fit = 0;
+                    if let Some(c) = fit(&win) {
+                        coeffs = c;
+                    }
+                }
+            }
+            Ok(None) => {
+                misses += 1;
+                if misses > max_miss {
+                    break;
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Add traced samples to a piece's fit while one quadratic still holds them: alternately from each side, the
+/// next `GROW` traced samples join when at least 80 % lie within `fit_residual_px` of the current fit's
+/// prediction; a side stops at its first block that does not. Growing no further than the quadratic holds
+/// keeps the curve unbiased over the detected piece, and keeps the affine disparity along it that the
+/// matching relies on. `ts`/`os` (the piece's inliers, ascending) gain the samples taken; the final fit and
+/// its inliers.
+fn grow_fit(
+    ts: &mut Vec<f64>,
+    os: &mut Vec<f64>,
+    coeffs: [f64; 3],
+    before: &[(f64, f64)],
+    after: &[(f64, f64)],
+    cfg: &ConductorConfig,
+) -> Option<([f64; 3], Vec<bool>)> {
+    const GROW: usize = 10;
+    let within = |c: &[f64; 3], block: &[(f64, f64)]| {
+        let ok = block
+            .iter()
+            .filter(|(t, o)| {
+                (o - (c[0] + c[1] * t + c[2] * t * t)).abs() <= 0.5 * cfg.fit_residual_px
+            })
+            .count();
+        ok * 5 >= block.len() * 4
+    };
+    let (mut nb, mut na) = (0usize, 0usize);
+    let (mut open_b, mut open_a) = (!before.is_empty(), !after.is_empty());
+    let mut c = coeffs;
+    let mut grown: Vec<(f64, f64)> = ts.iter().copied().zip(os.iter().copied()).collect();
+    while open_b || open_a {
+        for side in [0, 1] {
+            let (trace, n, open) = if side == 0 {
+                (before, &mut nb, &mut open_b)
+            } else {
+                (after, &mut na, &mut open_a)
+            };
+            if !*open {
+                continue;
+            }
+            let block = &trace[*n..(*n + GROW).min(trace.len())];
+            if block.is_empty() || !within(&c, block) {
+                *open = false;
+                continue;
+            }
+            grown.extend_from_slice(block);
+            *n += block.len();
+            let (gt, go): (Vec<f64>, Vec<f64>) = grown.iter().copied().unzip();
+            match robust_quadratic(&gt, &go, cfg) {
+                Some((cc, _)) => c = cc,
+                None => *open = false,
+            }
+        }
+    }
+    if nb == 0 && na == 0 {
+        return Some((coeffs, vec![true; ts.len()]));
+    }
+    grown.sort_by(|a, b| a.0.total_cmp(&b.0));
+    (*ts, *os) = grown.into_iter().unzip();
+    robust_quadratic(ts, os, cfg)
 }
 
 /// Detect and refine conductors in one rectified image; duplicates (both boundaries of one wire) merged.
@@ -344,7 +557,91 @@ pub fn curves_in_image(
             out.push(c);
         }
     }
-    Ok(out)
+    Ok(join_pieces(out, cfg))
+}
+
+/// One curve through two pieces of the same wire, if one quadratic holds ≥ 90 % of their points within
+/// `fit_residual_px` and the pieces are no further apart along it than three tracing gaps. Pieces split by
+/// the detector (a bent wire gives two straight Hough lines) otherwise reach the matching as two curves
+/// while the other image has one, and the one-to-one assignment can pair only one of them.
+fn joined(a: &Curve2d, b: &Curve2d, cfg: &ConductorConfig) -> Option<Curve2d> {
+    let pts: Vec<[f64; 2]> = a.points.iter().chain(&b.points).copied().collect();
+    let n = pts.len() as f64;
+    let mean = pts
+        .iter()
+        .fold([0.0, 0.0], |m, p| [m[0] + p[0] / n, m[1] + p[1] / n]);
+    // Principal direction of the points: the frame of the joint fit.
+    let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+    for p in &pts {
+        let (dx, dy) = (p[0] - mean[0], p[1] - mean[1]);
+        sxx += dx * dx;
+        sxy += dx * dy;
+        syy += dy * dy;
+    }
+    let ang = 0.5 * (2.0 * sxy).atan2(sxx - syy);
+    let dir = [ang.cos(), ang.sin()];
+    let normal = [-dir[1], dir[0]];
+    let to_frame = |p: &[f64; 2]| {
+        let d = [p[0] - mean[0], p[1] - mean[1]];
+        (
+            d[0] * dir[0] + d[1] * dir[1],
+            d[0] * normal[0] + d[1] * normal[1],
+        )
+    };
+    let span = |c: &Curve2d| {
+        c.points
+            .iter()
+            .map(|p| to_frame(p).0)
+            .fold((f64::MAX, f64::MIN), |s, t| (s.0.min(t), s.1.max(t)))
+    };
+    let (sa, sb) = (span(a), span(b));
+    let gap = sa.0.max(sb.0) - sa.1.min(sb.1);
+    if gap > 3.0 * cfg.trace_max_gap_px.max(cfg.sample_step_px) {
+        return None;
+    }
+    let mut tos: Vec<(f64, f64)> = pts.iter().map(to_frame).collect();
+    tos.sort_by(|x, y| x.0.total_cmp(&y.0));
+    let (ts, os): (Vec<f64>, Vec<f64>) = tos.into_iter().unzip();
+    let (coeffs, keep) = robust_quadratic(&ts, &os, cfg)?;
+    let inl: Vec<usize> = (0..ts.len()).filter(|&i| keep[i]).collect();
+    if (inl.len() as f64) < 0.9 * n {
+        return None;
+    }
+    let res2: f64 = inl
+        .iter()
+        .map(|&i| (os[i] - (coeffs[0] + coeffs[1] * ts[i] + coeffs[2] * ts[i] * ts[i])).powi(2))
+        .sum();
+    let mut c = Curve2d {
+        origin: mean,
+        dir,
+        normal,
+        coeffs,
+        t_min: ts[inl[0]],
+        t_max: ts[*inl.last()?],
+        points: Vec::new(),
+        rms_px: (res2 / inl.len() as f64).sqrt(),
+        angle_rad: ang.rem_euclid(std::f64::consts::PI),
+    };
+    c.points = inl.iter().map(|&i| c.at(ts[i])).collect();
+    Some(c)
+}
+
+/// Join pieces of one wire (`joined`) until no pair joins; larger pieces first.
+fn join_pieces(mut curves: Vec<Curve2d>, cfg: &ConductorConfig) -> Vec<Curve2d> {
+    'again: loop {
+        for i in 0..curves.len() {
+            for j in i + 1..curves.len() {
+                if let Some(c) = joined(&curves[i], &curves[j], cfg) {
+                    curves[i] = c;
+                    curves.remove(j);
+                    continue 'again;
+                }
+            }
+        }
+        break;
+    }
+    curves.sort_by_key(|c| std::cmp::Reverse(c.points.len()));
+    curves
 }
 
 struct PairScore {
@@ -359,13 +656,26 @@ fn score_pair(
     d_range: (f64, f64),
     cfg: &ConductorConfig,
 ) -> Option<PairScore> {
-    let dth = (l.angle_rad - r.angle_rad).abs();
+    // Slopes compared where both curves cross the left curve's middle row (a bent wire's pieces differ in
+    // chord direction from the other image's piece of it), else by the chord directions.
+    let (la, ra) = l
+        .points
+        .get(l.points.len() / 2)
+        .and_then(|p| {
+            let tl = l.t_at_row(p[1], 0.0)?;
+            let tr = r.t_at_row(p[1], 0.0)?;
+            Some((l.tangent_angle(tl), r.tangent_angle(tr)))
+        })
+        .unwrap_or((l.angle_rad, r.angle_rad));
+    let dth = (la - ra).abs();
     let dth = dth.min(std::f64::consts::PI - dth);
     if dth > cfg.max_dtheta_deg.to_radians() {
         return None;
     }
     let mut px: Vec<[f64; 3]> = Vec::new();
-    for p in &l.points {
+    let min_sin = cfg.min_row_angle_deg.to_radians().sin();
+    let steep: Vec<&[f64; 2]> = l.steep_points(min_sin).collect();
+    for p in steep.iter().copied() {
         if let Some(xr) = r.x_at_row(p[1], 2.0 * cfg.sample_step_px) {
             let d = p[0] - xr;
             if d >= d_range.0 && d <= d_range.1 {
@@ -373,8 +683,7 @@ fn score_pair(
             }
         }
     }
-    if px.len() < cfg.min_points || (px.len() as f64) < cfg.min_match_share * l.points.len() as f64
-    {
+    if px.len() < cfg.min_points || (px.len() as f64) < cfg.min_match_share * steep.len() as f64 {
         return None;
     }
     // Affine d(y) along the conductor (robust: refit on inliers).
@@ -411,9 +720,7 @@ fn score_pair(
         .filter(|(q, _)| (q[2] - (ab.0 + ab.1 * q[1])).abs() <= cfg.disparity_residual_px)
         .map(|(q, _)| *q)
         .collect();
-    if inl.len() < cfg.min_points
-        || (inl.len() as f64) < cfg.min_match_share * l.points.len() as f64
-    {
+    if inl.len() < cfg.min_points || (inl.len() as f64) < cfg.min_match_share * steep.len() as f64 {
         return None;
     }
     let rms = (inl
@@ -472,7 +779,8 @@ pub fn match_curves(
     cfg: &ConductorConfig,
 ) -> PairConductors {
     let min_sin = cfg.min_row_angle_deg.to_radians().sin();
-    let steep = |c: &Curve2d| c.angle_rad.sin().abs() >= min_sin;
+    // A curve takes part where it is steep enough: a bent wire may run along the rows over part of it.
+    let steep = |c: &Curve2d| c.steep_points(min_sin).count() >= cfg.min_points;
     let y_ref = 0.5 * rig.image_height as f64;
     // Order both sides left to right along a common row.
     let mut li: Vec<usize> = (0..left.len()).filter(|&i| steep(&left[i])).collect();
@@ -554,4 +862,86 @@ pub fn conductors_in_pair(
     let l = curves_in_image(left_rect, detector, cfg)?;
     let r = curves_in_image(right_rect, detector, cfg)?;
     Ok(match_curves(rig, l, r, d_range, cfg))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A ridge response along y = 300 + k (x − 600)² (Gaussian profile, σ 0.8 px, peak 50), cut between
+    /// `gap.0` and `gap.1` in x.
+    fn parabola_response(k: f64, gap: (f64, f64)) -> Mat {
+        let (w, h) = (1200, 600);
+        let mut m =
+            Mat::new_rows_cols_with_default(h, w, cv::CV_32F, cv::Scalar::all(1.0)).unwrap();
+        for x in 0..w {
+            let xf = x as f64;
+            if xf >= gap.0 && xf < gap.1 {
+                continue;
+            }
+            let yc = 300.0 + k * (xf - 600.0).powi(2);
+            for y in (yc.floor() as i32 - 4)..=(yc.ceil() as i32 + 4) {
+                if (0..h).contains(&y) {
+                    let v = 50.0 * (-0.5 * ((y as f64 - yc) / 0.8).powi(2)).exp();
+                    *m.at_2d_mut::<f32>(y, x).unwrap() += v as f32;
+                }
+            }
+        }
+        m
+    }
+
+    /// The straight piece a Hough detection would give for x ∈ [500, 700].
+    fn piece() -> Conductor {
+        Conductor {
+            theta_rad: std::f64::consts::FRAC_PI_2,
+            rho_px: 301.0,
+            segments: vec![[500.0, 301.0, 700.0, 301.0]],
+            endpoints: [[500.0, 301.0], [700.0, 301.0]],
+            coverage: 1.0,
+            score: 1.0,
+        }
+    }
+
+    fn x_extent(c: &Curve2d) -> (f64, f64) {
+        let xs = c.points.iter().map(|p| p[0]);
+        (
+            xs.clone().fold(f64::MAX, f64::min),
+            xs.fold(f64::MIN, f64::max),
+        )
+    }
+
+    #[test]
+    fn a_sagging_wire_is_traced_past_the_straight_piece() {
+        let resp = parabola_response(2e-4, (2000.0, 2000.0));
+        let cfg = ConductorConfig::default();
+        let traced = refine_curve(&resp, 10.0, &piece(), &cfg).unwrap();
+        let (x0, x1) = x_extent(&traced);
+        // The wire leaves the piece's ±4 px search window ≈ 170 px from its middle; traced, it is followed
+        // to both image borders (32 px below the piece there).
+        assert!(x0 < 40.0 && x1 > 1160.0, "traced {x0:.0}..{x1:.0}");
+        for p in &traced.points {
+            let yc = 300.0 + 2e-4 * (p[0] - 600.0).powi(2);
+            assert!(
+                (p[1] - yc).abs() < 0.3,
+                "{p:?} off the wire by {}",
+                p[1] - yc
+            );
+        }
+        let off = ConductorConfig {
+            trace_max_gap_px: 0.0,
+            ..cfg
+        };
+        let (x0, x1) = x_extent(&refine_curve(&resp, 10.0, &piece(), &off).unwrap());
+        assert!(x0 >= 450.0 && x1 <= 750.0, "untraced {x0:.0}..{x1:.0}");
+    }
+
+    #[test]
+    fn tracing_stops_at_a_gap_wider_than_its_limit() {
+        // 60 px without ridge after x = 850 (the limit is 24 px): the far part is another object.
+        let resp = parabola_response(2e-4, (850.0, 910.0));
+        let c = refine_curve(&resp, 10.0, &piece(), &ConductorConfig::default()).unwrap();
+        let (x0, x1) = x_extent(&c);
+        assert!(x0 < 40.0, "{x0}");
+        assert!((840.0..851.0).contains(&x1), "{x1}");
+    }
 }
