@@ -290,20 +290,33 @@ pub fn refine_curve(
     if inl.len() < cfg.min_points {
         return None;
     }
+    let angle_rad = dir[1].atan2(dir[0]).rem_euclid(std::f64::consts::PI);
+    curve_from_fit(&frame, coeffs, &ts, &os, &inl, angle_rad)
+}
+
+/// The curve of a quadratic fit in `frame` over the inlier samples `inl` of (`ts`, `os`) (ascending in t).
+fn curve_from_fit(
+    frame: &LineFrame,
+    coeffs: [f64; 3],
+    ts: &[f64],
+    os: &[f64],
+    inl: &[usize],
+    angle_rad: f64,
+) -> Option<Curve2d> {
     let res2: f64 = inl
         .iter()
         .map(|&i| (os[i] - (coeffs[0] + coeffs[1] * ts[i] + coeffs[2] * ts[i] * ts[i])).powi(2))
         .sum();
     let mut curve = Curve2d {
-        origin,
-        dir,
-        normal,
+        origin: frame.origin,
+        dir: frame.dir,
+        normal: frame.normal,
         coeffs,
-        t_min: ts[inl[0]],
+        t_min: ts[*inl.first()?],
         t_max: ts[*inl.last()?],
         points: Vec::new(),
         rms_px: (res2 / inl.len() as f64).sqrt(),
-        angle_rad: dir[1].atan2(dir[0]).rem_euclid(std::f64::consts::PI),
+        angle_rad,
     };
     curve.points = inl.iter().map(|&i| curve.at(ts[i])).collect();
     Some(curve)
@@ -391,8 +404,8 @@ fn ridge_peak(
 }
 
 /// Follow the ridge from the end of a refined piece (`side` −1: before its first sample, +1: after its
-/// last) in steps of `sample_step_px`, each step predicted by a quadratic of the nearest 30 accepted
-/// samples (refitted every 4), until the ridge is missing for more than `trace_max_gap_px` or the image
+/// last) in steps of `sample_step_px`, each step predicted by a quadratic of a 30-sample window (below;
+/// refitted every 4 accepted samples), until the ridge is missing for more than `trace_max_gap_px` or the image
 /// ends. The samples found, as (t, offset).
 fn trace_ridge(
     resp: &Mat,
@@ -408,7 +421,7 @@ fn trace_ridge(
     if n < cfg.min_points {
         return Vec::new();
     }
-    // The window: the WINDOW samples nearest this end (ts is sorted ascending).
+    // The window: the WINDOW samples nearest this end (ts is sorted ascending), its back nearest the end.
     let mut win: std::collections::VecDeque<(f64, f64)> = if side > 0.0 {
         (n.saturating_sub(WINDOW)..n)
             .map(|i| (ts[i], os[i]))
@@ -437,6 +450,11 @@ fn trace_ridge(
             Ok(Some(o)) => {
                 out.push((t, o));
                 misses = 0;
+                // New samples enter at the front; the back leaves. The back starts as the piece's sample
+                // nearest the end, so for the first WINDOW steps the piece's farther samples stay and give
+                // the prediction a longer base; after that the window is the WINDOW latest traced samples.
+                // (Keeping the nearest piece samples instead made the flights' figures worse: seed 7's
+                // oracle tree heights 0.28 → 0.68 m, the demo's conductors 0.32 → 0.37 m.)
                 if win.len() == WINDOW {
                     win.pop_back();
                 }
@@ -461,7 +479,7 @@ fn trace_ridge(
 }
 
 /// Add traced samples to a piece's fit while one quadratic still holds them: alternately from each side, the
-/// next `GROW` traced samples join when at least 80 % lie within `fit_residual_px` of the current fit's
+/// next `GROW` traced samples join when at least 80 % lie within half of `fit_residual_px` of the current fit's
 /// prediction; a side stops at its first block that does not. Growing no further than the quadratic holds
 /// keeps the curve unbiased over the detected piece, and keeps the affine disparity along it that the
 /// matching relies on. `ts`/`os` (the piece's inliers, ascending) gain the samples taken; the final fit and
@@ -607,23 +625,19 @@ fn joined(a: &Curve2d, b: &Curve2d, cfg: &ConductorConfig) -> Option<Curve2d> {
     if (inl.len() as f64) < 0.9 * n {
         return None;
     }
-    let res2: f64 = inl
-        .iter()
-        .map(|&i| (os[i] - (coeffs[0] + coeffs[1] * ts[i] + coeffs[2] * ts[i] * ts[i])).powi(2))
-        .sum();
-    let mut c = Curve2d {
+    let frame = LineFrame {
         origin: mean,
         dir,
         normal,
-        coeffs,
-        t_min: ts[inl[0]],
-        t_max: ts[*inl.last()?],
-        points: Vec::new(),
-        rms_px: (res2 / inl.len() as f64).sqrt(),
-        angle_rad: ang.rem_euclid(std::f64::consts::PI),
     };
-    c.points = inl.iter().map(|&i| c.at(ts[i])).collect();
-    Some(c)
+    curve_from_fit(
+        &frame,
+        coeffs,
+        &ts,
+        &os,
+        &inl,
+        ang.rem_euclid(std::f64::consts::PI),
+    )
 }
 
 /// Join pieces of one wire (`joined`) until no pair joins; larger pieces first.
