@@ -196,11 +196,6 @@ fn to_gray(img: &Mat) -> Result<Mat, VegetationError> {
     Ok(g)
 }
 
-/// Thin-ridge response (CV_32F) and its detection threshold: the 2-D line detector's own ridge response.
-fn ridge_response(gray: &Mat, k: i32, k_sigma: f64) -> Result<(Mat, f64), VegetationError> {
-    Ok(crate::lines::ridge_response(gray, k, k_sigma)?)
-}
-
 fn bilinear(m: &Mat, x: f64, y: f64) -> Option<f64> {
     let (w, h) = (m.cols(), m.rows());
     if x < 0.0 || y < 0.0 || x > (w - 1) as f64 || y > (h - 1) as f64 {
@@ -546,7 +541,9 @@ pub fn curves_in_image(
 ) -> Result<Vec<Curve2d>, VegetationError> {
     let gray = to_gray(img)?;
     let det = detector.detect(&gray)?;
-    let (resp, thresh) = ridge_response(&gray, cfg.ridge_kernel_px, cfg.ridge_k_sigma)?;
+    // The 2-D detector's own ridge response (CV_32F) and threshold, so both see the same ridges.
+    let (resp, thresh) =
+        crate::lines::ridge_response(&gray, cfg.ridge_kernel_px, cfg.ridge_k_sigma)?;
     let mut curves: Vec<Curve2d> = det
         .conductors
         .iter()
@@ -664,8 +661,10 @@ struct PairScore {
     rms: f64,
 }
 
+/// `steep`: the left curve's points steep enough to match (`Curve2d::steep_points`).
 fn score_pair(
     l: &Curve2d,
+    steep: &[[f64; 2]],
     r: &Curve2d,
     d_range: (f64, f64),
     cfg: &ConductorConfig,
@@ -687,9 +686,7 @@ fn score_pair(
         return None;
     }
     let mut px: Vec<[f64; 3]> = Vec::new();
-    let min_sin = cfg.min_row_angle_deg.to_radians().sin();
-    let steep: Vec<&[f64; 2]> = l.steep_points(min_sin).collect();
-    for p in steep.iter().copied() {
+    for p in steep {
         if let Some(xr) = r.x_at_row(p[1], 2.0 * cfg.sample_step_px) {
             let d = p[0] - xr;
             if d >= d_range.0 && d <= d_range.1 {
@@ -794,11 +791,19 @@ pub fn match_curves(
 ) -> PairConductors {
     let min_sin = cfg.min_row_angle_deg.to_radians().sin();
     // A curve takes part where it is steep enough: a bent wire may run along the rows over part of it.
-    let steep = |c: &Curve2d| c.steep_points(min_sin).count() >= cfg.min_points;
+    // The left curves' steep points are found once here, not per candidate pair.
+    let steep_left: Vec<Vec<[f64; 2]>> = left
+        .iter()
+        .map(|c| c.steep_points(min_sin).copied().collect())
+        .collect();
     let y_ref = 0.5 * rig.image_height as f64;
     // Order both sides left to right along a common row.
-    let mut li: Vec<usize> = (0..left.len()).filter(|&i| steep(&left[i])).collect();
-    let mut ri: Vec<usize> = (0..right.len()).filter(|&i| steep(&right[i])).collect();
+    let mut li: Vec<usize> = (0..left.len())
+        .filter(|&i| steep_left[i].len() >= cfg.min_points)
+        .collect();
+    let mut ri: Vec<usize> = (0..right.len())
+        .filter(|&i| right[i].steep_points(min_sin).count() >= cfg.min_points)
+        .collect();
     li.sort_by(|&a, &b| {
         left[a]
             .chord_x_at_row(y_ref)
@@ -813,7 +818,7 @@ pub fn match_curves(
         .iter()
         .map(|&a| {
             ri.iter()
-                .map(|&b| score_pair(&left[a], &right[b], d_range, cfg))
+                .map(|&b| score_pair(&left[a], &steep_left[a], &right[b], d_range, cfg))
                 .collect()
         })
         .collect();
