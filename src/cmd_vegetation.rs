@@ -61,6 +61,10 @@ pub struct EvalClearanceArgs {
     /// it) that the silhouette walk ignores (0: off).
     #[arg(long, default_value_t = linescout::vegetation::trees::TreeConfig::default().dense_top_wire_px)]
     dense_top_wire_px: f64,
+    /// The second run of the 2-D line detector: its ridge threshold (σ); 0 runs the detector once
+    /// (session 16's behaviour).
+    #[arg(long, default_value_t = linescout::vegetation::SECOND_LINE_K_SIGMA.unwrap_or(0.0))]
+    second_line_k_sigma: f64,
     /// The dense top: do not check the rows it adds above the highest feature against the images.
     #[arg(long)]
     no_dense_top_verify: bool,
@@ -155,6 +159,7 @@ pub fn eval_clearance(a: EvalClearanceArgs) -> Result<()> {
         dense_top_pad: a.dense_top_pad,
         dense_crown_points: a.dense_crown_points,
         clearance_quantile: a.clearance_quantile,
+        second_line_k_sigma: (a.second_line_k_sigma > 0.0).then_some(a.second_line_k_sigma),
         scene: a.scene.clone(),
         max_range_m: a.max_range_m,
         features: parse_features(&a.features)?,
@@ -226,6 +231,17 @@ pub fn eval_clearance(a: EvalClearanceArgs) -> Result<()> {
         (
             "tree distance RMSE m (trees within 15 m)",
             f(r.tree_distance_rmse_m),
+        ),
+        (
+            "  taken to far-side conductors only",
+            r.clearances_far_side_only.to_string(),
+        ),
+        (
+            "  > 1 m too large / of them flagged far-side",
+            format!(
+                "{} / {}",
+                r.distance_overestimated, r.distance_overestimated_flagged
+            ),
         ),
         ("violations true", r.violations_true.to_string()),
         ("violations found", r.violations_found.to_string()),

@@ -3,11 +3,11 @@
 //! the span fit must recover the lowest point. A second, parallel conductor checks the order-preserving
 //! assignment (a shifted pairing would put one conductor at a wrong height).
 
-use linescout::lines::{LineConfig, LineDetector};
 use linescout::stereo::StereoRig;
+use linescout::vegetation::clearance::ClearanceTable;
 use linescout::vegetation::conductors::{conductors_in_pair, ConductorConfig};
 use linescout::vegetation::span::{plausible_conductor, SpanConfig, SpanTracker};
-use linescout::vegetation::GroundFromRect;
+use linescout::vegetation::{GroundFromRect, VegetationConfig};
 use nalgebra::{Matrix3, Point3, Rotation3, Vector3};
 use opencv::core::{Mat, Point, Scalar, CV_8UC1};
 use opencv::imgproc;
@@ -92,7 +92,8 @@ fn views_and_curves(check_curves: bool) {
     // Two phases 5 m apart laterally, attachment heights 22 m and 24 m.
     let wires = [(0.0, 22.0), (5.0, 24.0)];
     let true_low: Vec<f64> = wires.iter().map(|w| w.1 - sag).collect();
-    let det = LineDetector::new(LineConfig::default());
+    // The vegetation stage's detectors (two ridge thresholds).
+    let det = VegetationConfig::new(220.0, ClearanceTable::default_fac003()).line_detectors();
     let ccfg = ConductorConfig::default();
     let mut tracker = SpanTracker::new(SpanConfig::default());
     let mut views_matched = 0;
@@ -158,9 +159,7 @@ fn views_and_curves(check_curves: bool) {
             let med_err = |w: &(f64, f64)| {
                 let mut e: Vec<f64> = pts
                     .iter()
-                    .map(|p| {
-                        (p.z - catenary(w.0, w.1, l, sag, p.x).z).abs() + (p.y - w.0).abs() * 0.0
-                    })
+                    .map(|p| (p.z - catenary(w.0, w.1, l, sag, p.x).z).abs())
                     .collect();
                 e.sort_by(f64::total_cmp);
                 e[e.len() / 2]
@@ -174,6 +173,17 @@ fn views_and_curves(check_curves: bool) {
                         (0, f64::INFINITY),
                         |a, (i, e)| if e < a.1 { (i, e) } else { a },
                     );
+            // And it lies in that wire's vertical plane: a mispairing with the other wire's curve moves
+            // it sideways by metres (its height can still come out near one wire's).
+            let mut lat: Vec<f64> = pts.iter().map(|p| (p.y - wires[wi].0).abs()).collect();
+            lat.sort_by(f64::total_cmp);
+            assert!(
+                lat[lat.len() / 2] < 1.0,
+                "view {k}: matched conductor (left {}, right {}) is {:.2} m beside wire {wi}",
+                m.left,
+                m.right,
+                lat[lat.len() / 2]
+            );
             assert!(
                 best < 0.3,
                 "view {k}: matched conductor (left {}, right {}) is {best:.2} m off every wire; first point {:?}",
@@ -250,7 +260,8 @@ fn views_and_curves(check_curves: bool) {
 #[test]
 fn horizontal_conductors_and_empty_images_give_no_matches_and_no_panic() {
     let rig = StereoRig::ideal_rectified(W, H, 1800.0, 611.5, 511.5, 0.25, 0.0).unwrap();
-    let det = LineDetector::new(LineConfig::default());
+    // The vegetation stage's detectors (two ridge thresholds).
+    let det = VegetationConfig::new(220.0, ClearanceTable::default_fac003()).line_detectors();
     let mut l = background(7);
     let mut r = background(8);
     // A wire along the image rows: the epipolar crossing is degenerate and must be skipped.

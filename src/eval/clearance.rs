@@ -97,6 +97,8 @@ pub struct ClearanceOptions {
     pub dense_crown_points: bool,
     /// [`VegetationConfig::clearance_quantile`] (0.02 by default).
     pub clearance_quantile: f64,
+    /// [`VegetationConfig::lines_second_k_sigma`] (3 σ by default; `None`: one detector run).
+    pub second_line_k_sigma: Option<f64>,
 }
 
 impl Default for ClearanceOptions {
@@ -128,6 +130,7 @@ impl Default for ClearanceOptions {
             dense_top_pad: crate::vegetation::trees::TreeConfig::default().dense_top_pad,
             dense_crown_points: crate::vegetation::trees::TreeConfig::default().dense_crown_points,
             clearance_quantile: crate::vegetation::CLEARANCE_QUANTILE,
+            second_line_k_sigma: crate::vegetation::SECOND_LINE_K_SIGMA,
         }
     }
 }
@@ -153,6 +156,8 @@ pub struct TreeScore {
     /// (metres; a large value: measured against another conductor, or the right one seen elsewhere).
     pub closest_conductor_offset_m: Option<f64>,
     pub severity: Option<ClearanceSeverity>,
+    /// The stage's [`crate::vegetation::Clearance::tree_side_observed`] for this tree.
+    pub tree_side_observed: Option<bool>,
     pub violating_true: bool,
     /// Diagnostics of a measured tree (session 6). Frames it was measured in, the median distance from
     /// the camera to its true top then, and how many of those sightings had the box cut at the image
@@ -248,6 +253,7 @@ pub struct ClearanceEval {
     pub tree_dense_top_pad: f64,
     /// The quantile of the crown points' distances taken as a tree's clearance (`clearance_quantile`).
     pub clearance_quantile: f64,
+    pub second_line_k_sigma: Option<f64>,
     pub frames: usize,
     pub frames_without_pose: usize,
     /// Trees measured (matched to a true tree).
@@ -268,6 +274,12 @@ pub struct ClearanceEval {
     /// Every measured tree's distance to the nearest conductor against the truth (trees within 15 m of
     /// a conductor, where the clearance decides something; NaN for recordings without per-tree truth).
     pub tree_distance_rmse_m: f64,
+    /// Measured trees (within 15 m of a conductor) whose clearance was taken to the far side's conductors
+    /// only (`tree_side_observed` false), and of the measured trees whose distance is more than 1 m too
+    /// large (against another phase than the nearest), how many were so flagged: the flag's recall.
+    pub clearances_far_side_only: usize,
+    pub distance_overestimated: usize,
+    pub distance_overestimated_flagged: usize,
     pub violations_true: usize,
     pub violations_found: usize,
     pub violations_missed: usize,
@@ -658,6 +670,7 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
     cfg.trees.dense_top_pad = opt.dense_top_pad;
     cfg.trees.dense_crown_points = opt.dense_crown_points;
     cfg.clearance_quantile = opt.clearance_quantile;
+    cfg.lines_second_k_sigma = opt.second_line_k_sigma;
     cfg.max_range_m = opt.max_range_m;
     cfg.trees.feature_region = opt.features;
     cfg.line_altitude_m = Some(origin.alt_m);
@@ -848,6 +861,7 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
             distance_err_m: None,
             closest_conductor_offset_m: None,
             severity: None,
+            tree_side_observed: None,
             violating_true: violating.contains(&ti),
             frames: Vec::new(),
             range_m: None,
@@ -890,6 +904,7 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
                             .norm()
                     });
                     s.severity = Some(c.severity);
+                    s.tree_side_observed = c.tree_side_observed;
                 }
             }
         }
@@ -1044,6 +1059,16 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
         });
     }
     let cl_err: Vec<f64> = per_span.iter().filter_map(|s| s.err_m).collect();
+    // Trees where the clearance decides something (the distance RMSE's set).
+    let near: Vec<&TreeScore> = per_tree
+        .iter()
+        .filter(|t| t.distance_true_m.is_some_and(|d| d <= 15.0))
+        .collect();
+    let over: Vec<&TreeScore> = near
+        .iter()
+        .copied()
+        .filter(|t| t.distance_err_m.is_some_and(|e| e > 1.0))
+        .collect();
 
     Ok(ClearanceEval {
         tree_boxes: label,
@@ -1060,6 +1085,7 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
         tree_dense_top_verify: opt.dense_top_verify,
         tree_dense_top_pad: opt.dense_top_pad,
         clearance_quantile: opt.clearance_quantile,
+        second_line_k_sigma: opt.second_line_k_sigma,
         frames: n_frames,
         frames_without_pose: no_pose,
         trees: measured.len(),
@@ -1091,6 +1117,15 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
                 .filter_map(|t| t.distance_err_m)
                 .collect::<Vec<_>>(),
         ),
+        clearances_far_side_only: near
+            .iter()
+            .filter(|t| t.distance_m.is_some() && t.tree_side_observed == Some(false))
+            .count(),
+        distance_overestimated: over.len(),
+        distance_overestimated_flagged: over
+            .iter()
+            .filter(|t| t.tree_side_observed == Some(false))
+            .count(),
         violations_true: violating.len(),
         violations_found: found.intersection(&violating).count(),
         violations_missed: violating.difference(&found).count(),

@@ -200,6 +200,16 @@ fn conductors(con: &[&Item]) -> Table {
     }
 }
 
+/// A tree's clearance; measured to the far side's conductors only, the nearest phase was not seen beside
+/// it and the true clearance may be smaller (`tree_side_observed` false), which the cell says.
+fn distance_cell(f: &Finding) -> String {
+    let d = attr(f, &["distance_m", "clearance_m"]);
+    match f.attrs.get("tree_side_observed") {
+        Some(serde_json::Value::Bool(false)) => format!("{d} (far side only)"),
+        _ => d,
+    }
+}
+
 fn vegetation(m: &Model, veg: &[&Item]) -> Table {
     use Align::{Left as L, Right as R};
     Table {
@@ -224,7 +234,7 @@ fn vegetation(m: &Model, veg: &[&Item]) -> Table {
                     t(f.id.clone()),
                     t(Model::place_label(it)),
                     t(attr(f, &["height_m"])),
-                    t(attr(f, &["distance_m", "clearance_m"])),
+                    t(distance_cell(f)),
                     t(m.required_m(f)),
                     Cell::Severity(it.severity),
                     Cell::Evidence(evidence_of(f)),

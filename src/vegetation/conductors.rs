@@ -534,21 +534,26 @@ fn grow_fit(
 }
 
 /// Detect and refine conductors in one rectified image; duplicates (both boundaries of one wire) merged.
+/// `detectors`: each one's conductors are refined and the curves pooled (the longest curve of a wire kept);
+/// the vegetation stage runs the 2-D detector at two ridge thresholds, each finding wires the other loses.
 pub fn curves_in_image(
     img: &Mat,
-    detector: &LineDetector,
+    detectors: &[LineDetector],
     cfg: &ConductorConfig,
 ) -> Result<Vec<Curve2d>, VegetationError> {
     let gray = to_gray(img)?;
-    let det = detector.detect(&gray)?;
     // The 2-D detector's own ridge response (CV_32F) and threshold, so both see the same ridges.
     let (resp, thresh) =
         crate::lines::ridge_response(&gray, cfg.ridge_kernel_px, cfg.ridge_k_sigma)?;
-    let mut curves: Vec<Curve2d> = det
-        .conductors
-        .iter()
-        .filter_map(|c| refine_curve(&resp, thresh, c, cfg))
-        .collect();
+    let mut curves: Vec<Curve2d> = Vec::new();
+    for detector in detectors {
+        let det = detector.detect(&gray)?;
+        curves.extend(
+            det.conductors
+                .iter()
+                .filter_map(|c| refine_curve(&resp, thresh, c, cfg)),
+        );
+    }
     curves.sort_by_key(|c| std::cmp::Reverse(c.points.len()));
     let mut out: Vec<Curve2d> = Vec::new();
     for c in curves {
@@ -874,12 +879,12 @@ pub fn conductors_in_pair(
     rig: &StereoRig,
     left_rect: &Mat,
     right_rect: &Mat,
-    detector: &LineDetector,
+    detectors: &[LineDetector],
     d_range: (f64, f64),
     cfg: &ConductorConfig,
 ) -> Result<PairConductors, VegetationError> {
-    let l = curves_in_image(left_rect, detector, cfg)?;
-    let r = curves_in_image(right_rect, detector, cfg)?;
+    let l = curves_in_image(left_rect, detectors, cfg)?;
+    let r = curves_in_image(right_rect, detectors, cfg)?;
     Ok(match_curves(rig, l, r, d_range, cfg))
 }
 

@@ -58,6 +58,9 @@ pub enum VegetationError {
     Cv(#[from] opencv::Error),
 }
 
+/// Default [`VegetationConfig::lines_second_k_sigma`].
+pub const SECOND_LINE_K_SIGMA: Option<f64> = Some(3.0);
+
 /// Default [`VegetationConfig::clearance_quantile`].
 pub const CLEARANCE_QUANTILE: f64 = 0.02;
 
@@ -65,6 +68,10 @@ pub const CLEARANCE_QUANTILE: f64 = 0.02;
 #[derive(Debug, Clone)]
 pub struct VegetationConfig {
     pub lines: LineConfig,
+    /// The 2-D line detector runs a second time with this ridge threshold (σ) and the two runs' curves are
+    /// pooled: at 4 σ faint far wires are missed in some frames, at 3 σ background ridges regroup some
+    /// wires' Hough pieces so that others are lost (docs/vegetation.md, session 17). `None`: one run.
+    pub lines_second_k_sigma: Option<f64>,
     pub conductors: ConductorConfig,
     pub spans: SpanConfig,
     pub trees: TreeConfig,
@@ -115,6 +122,9 @@ pub struct VegetationConfig {
     /// CNN boxes steel now and then) and is dropped. Empty: no exclusion.
     pub towers: Vec<KnownTower>,
     pub tower_exclusion_m: f64,
+    /// Conductors and trees within this horizontal distance of the line's centre (between the towers) are
+    /// "at the centre" for [`Clearance::tree_side_observed`] (m).
+    pub line_centre_half_width_m: f64,
     /// A tree seen fewer times than this raises no alarm and at most a warning-level clearance: a box
     /// seen once (a one-off detection on texture or steel) is not a violation until it is seen again.
     pub min_sightings_alarm: usize,
@@ -132,9 +142,21 @@ pub struct KnownTower {
 }
 
 impl VegetationConfig {
+    /// The 2-D line detectors the stage runs: `lines`, and `lines` at `lines_second_k_sigma`.
+    pub fn line_detectors(&self) -> Vec<LineDetector> {
+        std::iter::once(self.lines.clone())
+            .chain(self.lines_second_k_sigma.map(|k| LineConfig {
+                ridge_k_sigma: k,
+                ..self.lines.clone()
+            }))
+            .map(LineDetector::new)
+            .collect()
+    }
+
     pub fn new(line_voltage_kv: f64, table: ClearanceTable) -> Self {
         Self {
             lines: LineConfig::default(),
+            lines_second_k_sigma: SECOND_LINE_K_SIGMA,
             conductors: ConductorConfig::default(),
             spans: SpanConfig::default(),
             trees: TreeConfig::default(),
@@ -163,6 +185,7 @@ impl VegetationConfig {
             // The lattice body's half-width at crown heights (2–4 m) plus a single sighting's
             // horizontal error; the demo's false tree on tower 1 lay 1.3 m from its axis.
             tower_exclusion_m: 5.0,
+            line_centre_half_width_m: 1.0,
             min_sightings_alarm: 2,
         }
     }
@@ -209,6 +232,11 @@ pub struct Clearance {
     /// The tree was seen at least [`VegetationConfig::min_sightings_alarm`] times; an unconfirmed
     /// clearance is at most a warning and raises no alarm.
     pub confirmed: bool,
+    /// A conductor on the tree's side of the line (or at its centre) was observed beside the tree. `false`:
+    /// only the far side's phases were tracked there, so the nearest phase was not measured and the true
+    /// clearance may be smaller than `distance_m` (inspect the tree from its side). `None` without the
+    /// line's towers (no line file), where the sides are unknown.
+    pub tree_side_observed: Option<bool>,
 }
 
 /// What one frame changed, plus the current state.
@@ -266,7 +294,8 @@ pub struct VegetationStage {
     mount: MountConfig,
     frame: GroundFrame,
     requirement: Requirement,
-    detector: LineDetector,
+    /// The 2-D line detector at `cfg.lines` and, with `cfg.lines_second_k_sigma`, at that threshold.
+    detectors: Vec<LineDetector>,
     boxes: Box<dyn TreeBoxSource>,
     spans: SpanTracker,
     ground: GroundModel,
@@ -294,6 +323,43 @@ fn tower_near(
         .map(|(i, (p, _))| ((p.x - top.x).hypot(p.y - top.y), i))
         .filter(|(d, _)| *d <= radius_m)
         .min_by(|a, b| a.0.total_cmp(&b.0))
+}
+
+/// Signed horizontal offset of `p` from the line's centre (m, + to the right looking from the first tower
+/// to the last): from the tower-to-tower segment nearest `p` horizontally. `None` with fewer than two
+/// towers.
+fn line_offset_m(towers: &[(Point3<f64>, Option<f64>)], p: &Point3<f64>) -> Option<f64> {
+    towers
+        .windows(2)
+        .filter_map(|w| {
+            let (a, b) = (&w[0].0, &w[1].0);
+            let (dx, dy) = (b.x - a.x, b.y - a.y);
+            let len = dx.hypot(dy);
+            if len < 1e-6 {
+                return None;
+            }
+            let (ux, uy) = (dx / len, dy / len);
+            let (px, py) = (p.x - a.x, p.y - a.y);
+            let along = (px * ux + py * uy).clamp(0.0, len);
+            let off = px * uy - py * ux;
+            let dist = (px - along * ux).hypot(py - along * uy);
+            Some((dist, off))
+        })
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, off)| off)
+}
+
+/// Whether a conductor on the tree's side of the line was observed beside it (see
+/// [`Clearance::tree_side_observed`]): `tree_off` the tree's [`line_offset_m`], `conductor_offs` those of
+/// the conductors trusted at its position.
+fn tree_side_observed(tree_off: f64, conductor_offs: &[f64], centre_m: f64) -> bool {
+    if tree_off.abs() <= centre_m {
+        // Under the centre both sides' outer phases are about as near: any conductor will do.
+        return !conductor_offs.is_empty();
+    }
+    conductor_offs
+        .iter()
+        .any(|o| o.abs() <= centre_m || o.signum() == tree_off.signum())
 }
 
 fn to_gray(img: &Mat) -> Result<Mat, VegetationError> {
@@ -442,7 +508,7 @@ impl VegetationStage {
             })
             .collect();
         Ok(Self {
-            detector: LineDetector::new(cfg.lines.clone()),
+            detectors: cfg.line_detectors(),
             spans: SpanTracker::new(cfg.spans),
             ground: GroundModel::new(0.0, cfg.ground),
             cfg,
@@ -511,7 +577,7 @@ impl VegetationStage {
             &self.rig,
             inp.left_rect,
             inp.right_rect,
-            &self.detector,
+            &self.detectors,
             d_range,
             &self.cfg.conductors,
         )?;
@@ -1533,14 +1599,17 @@ impl VegetationStage {
         let mut out = Vec::new();
         for t in trees {
             let track = &self.trees[t.id];
+            let top = Point3::from(t.top_enu);
             let mut best: Option<Clearance> = None;
+            let mut offsets = Vec::new();
             for c in curves {
-                let (s, _) = c.coords_of(&Point3::from(t.top_enu));
+                let (s, _) = c.coords_of(&top);
                 let ext = self.cfg.curve_extend_m;
                 // Only a conductor observed beside the tree (within `ext` along it) is compared with it.
                 if !c.trusted_at(s, ext) {
                     continue;
                 }
+                offsets.extend(line_offset_m(&self.towers_enu, &c.point_at(s)));
                 // Robust minimum: a low quantile of the crown points' distances
                 // (`clearance_quantile`; single mismatches are not the crown).
                 let mut d: Vec<(f64, Point3<f64>)> =
@@ -1571,8 +1640,13 @@ impl VegetationStage {
                         inside_mvcd: self.requirement.inside_mvcd(dist),
                         required_m: self.requirement.required_m,
                         closest_conductor_enu: [q.x, q.y, q.z],
+                        tree_side_observed: None,
                     });
                 }
+            }
+            if let Some(b) = best.as_mut() {
+                b.tree_side_observed = line_offset_m(&self.towers_enu, &top)
+                    .map(|o| tree_side_observed(o, &offsets, self.cfg.line_centre_half_width_m));
             }
             out.extend(best);
         }
@@ -1665,6 +1739,7 @@ impl VegetationStage {
                     "required_m": c.map(|c| c.required_m),
                     "severity": c.map_or("ok", |c| c.severity.journal_str()),
                     "confirmed": c.map(|c| c.confirmed),
+                    "tree_side_observed": c.and_then(|c| c.tree_side_observed),
                     "ground": te.ground_source,
                     "tree_boxes": self.boxes.label(),
                 }),
@@ -1702,6 +1777,33 @@ impl VegetationStage {
 mod tests {
     use super::*;
     use opencv::core::{Scalar, Vec3b, CV_8UC3};
+
+    /// The side of the line: offsets from the nearest tower-to-tower segment, + to the right looking
+    /// along the line; a tree beside the right-hand phases is "seen from its side" only with a conductor
+    /// on the right (or at the centre).
+    #[test]
+    fn the_trees_side_of_the_line_is_judged_from_the_towers() {
+        // An L-shaped line: east 300 m, then north 300 m.
+        let towers = [
+            (Point3::new(0.0, 0.0, 0.0), None),
+            (Point3::new(300.0, 0.0, 0.0), None),
+            (Point3::new(300.0, 300.0, 0.0), None),
+        ];
+        let off = |x: f64, y: f64| line_offset_m(&towers, &Point3::new(x, y, 12.0)).unwrap();
+        // South of the first (eastward) span is to its right.
+        assert!((off(150.0, -6.0) - 6.0).abs() < 1e-9);
+        assert!((off(150.0, 4.5) + 4.5).abs() < 1e-9);
+        // East of the second (northward) span is to its right.
+        assert!((off(306.0, 200.0) - 6.0).abs() < 1e-9);
+        assert_eq!(line_offset_m(&towers[..1], &Point3::origin()), None);
+        // A tree 9.5 m left with only the right-hand phases (+4.5, +6) beside it: the near side unseen.
+        assert!(!tree_side_observed(-9.5, &[4.5, 6.0], 1.0));
+        assert!(tree_side_observed(-9.5, &[4.5, -4.6], 1.0));
+        // A centre phase counts for either side; a tree under the centre needs any conductor.
+        assert!(tree_side_observed(-9.5, &[0.3], 1.0));
+        assert!(tree_side_observed(0.5, &[6.0], 1.0));
+        assert!(!tree_side_observed(0.5, &[], 1.0));
+    }
 
     /// A "tree" on a tower's lattice (the demo's CNN box 1.3 m from tower 1's axis, 7 m up) is dropped; a
     /// tree beside the tower, or above its top, is not.

@@ -13,6 +13,8 @@ use serde::Serialize;
 
 #[derive(Debug, Clone, Copy)]
 pub struct SpanConfig {
+    /// Directions of a track and a new piece must agree within this (deg), or within
+    /// atan(`join_lateral_m` / the piece's length) for a piece too short to know its direction better.
     pub join_angle_deg: f64,
     pub join_lateral_m: f64,
     pub join_height_m: f64,
@@ -566,7 +568,20 @@ impl SpanTracker {
     /// Add one frame's triangulated conductor (ground ENU points). Returns the track index.
     pub fn add(&mut self, frame: u64, points: &[Point3<f64>]) -> Option<usize> {
         let (dir, lateral) = horizontal_line(points)?;
-        let join_cos = self.cfg.join_angle_deg.to_radians().cos();
+        // A short piece's direction is known only to about the lateral tolerance over its length (a 9 m
+        // piece at 30 m range came out 4.4° off: its disparity errors tilt it), so the angle gate widens
+        // for it; the lateral, height and one-parabola gates still separate the phases.
+        let piece_m = {
+            let ss = points.iter().map(|p| p.x * dir.x + p.y * dir.y);
+            let (a, b) = ss.fold((f64::MAX, f64::MIN), |a, s| (a.0.min(s), a.1.max(s)));
+            (b - a).max(1e-6)
+        };
+        let join_cos = self
+            .cfg
+            .join_angle_deg
+            .to_radians()
+            .max((self.cfg.join_lateral_m / piece_m).atan())
+            .cos();
         let mut best: Option<(usize, f64)> = None;
         for (k, t) in self.tracks.iter().enumerate() {
             // The new points' offset measured along the track's own normal (an offset along their own
