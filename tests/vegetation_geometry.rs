@@ -3,6 +3,7 @@
 //! the span fit must recover the lowest point. A second, parallel conductor checks the order-preserving
 //! assignment (a shifted pairing would put one conductor at a wrong height).
 
+use linescout::lines::LineDetector;
 use linescout::stereo::StereoRig;
 use linescout::vegetation::clearance::ClearanceTable;
 use linescout::vegetation::conductors::{conductors_in_pair, ConductorConfig};
@@ -92,8 +93,9 @@ fn views_and_curves(check_curves: bool) {
     // Two phases 5 m apart laterally, attachment heights 22 m and 24 m.
     let wires = [(0.0, 22.0), (5.0, 24.0)];
     let true_low: Vec<f64> = wires.iter().map(|w| w.1 - sag).collect();
-    // The vegetation stage's detectors (two ridge thresholds).
-    let det = VegetationConfig::new(220.0, ClearanceTable::default_fac003()).line_detectors();
+    // The vegetation stage's detector and its ridge thresholds.
+    let vcfg = VegetationConfig::new(220.0, ClearanceTable::default_fac003());
+    let (det, ks) = (LineDetector::new(vcfg.lines.clone()), vcfg.line_k_sigmas());
     let ccfg = ConductorConfig::default();
     let mut tracker = SpanTracker::new(SpanConfig::default());
     let mut views_matched = 0;
@@ -140,8 +142,16 @@ fn views_and_curves(check_curves: bool) {
             draw(&mut left, &pl);
             draw(&mut rightimg, &pr);
         }
-        let pc = conductors_in_pair(&rig, &left, &rightimg, &det, (fb / 200.0, fb / 3.0), &ccfg)
-            .unwrap();
+        let pc = conductors_in_pair(
+            &rig,
+            &left,
+            &rightimg,
+            &det,
+            &ks,
+            (fb / 200.0, fb / 3.0),
+            &ccfg,
+        )
+        .unwrap();
         // A view may lose a wire where it runs along the rows or leaves the image; most views must see them.
         if pc.matched.len() >= 2 {
             views_matched += 1;
@@ -260,8 +270,9 @@ fn views_and_curves(check_curves: bool) {
 #[test]
 fn horizontal_conductors_and_empty_images_give_no_matches_and_no_panic() {
     let rig = StereoRig::ideal_rectified(W, H, 1800.0, 611.5, 511.5, 0.25, 0.0).unwrap();
-    // The vegetation stage's detectors (two ridge thresholds).
-    let det = VegetationConfig::new(220.0, ClearanceTable::default_fac003()).line_detectors();
+    // The vegetation stage's detector and its ridge thresholds.
+    let vcfg = VegetationConfig::new(220.0, ClearanceTable::default_fac003());
+    let (det, ks) = (LineDetector::new(vcfg.lines.clone()), vcfg.line_k_sigmas());
     let mut l = background(7);
     let mut r = background(8);
     // A wire along the image rows: the epipolar crossing is degenerate and must be skipped.
@@ -272,6 +283,7 @@ fn horizontal_conductors_and_empty_images_give_no_matches_and_no_panic() {
         &l,
         &r,
         &det,
+        &ks,
         (2.0, 150.0),
         &ConductorConfig::default(),
     )
@@ -283,6 +295,7 @@ fn horizontal_conductors_and_empty_images_give_no_matches_and_no_panic() {
         &blank,
         &blank,
         &det,
+        &ks,
         (2.0, 150.0),
         &ConductorConfig::default(),
     )

@@ -96,6 +96,17 @@ impl LineDetector {
 
     /// Detect conductors in a BGR or grey image.
     pub fn detect(&self, img: &Mat) -> Result<LineDetection, LinesError> {
+        let mut v = self.detect_at(img, &[self.cfg.ridge_k_sigma])?;
+        v.pop().ok_or(LinesError::EmptyImage)
+    }
+
+    /// [`Self::detect`] once per ridge threshold (σ, in place of `ridge_k_sigma`), sharing what does not
+    /// depend on it: the grey image, the ridge response and the boundary (edge) segments.
+    pub fn detect_at(
+        &self,
+        img: &Mat,
+        ridge_k_sigmas: &[f64],
+    ) -> Result<Vec<LineDetection>, LinesError> {
         let (w0, h0) = (img.cols(), img.rows());
         if w0 < 8 || h0 < 8 {
             return Err(LinesError::EmptyImage);
@@ -122,25 +133,9 @@ impl LineDetector {
         let (w, h) = (work.cols() as f64, work.rows() as f64);
         // Thin wires respond in the ridge map; the two boundaries of wide (near) wires in the edge map. Both
         // feed the same Hough/grouping, so a near wire yields its two boundary lines, as BSDS-style GT marks it.
-        let mut segs: Vec<[f64; 4]> = Vec::new();
-        let ridge = ridge_mask(&work, self.cfg.ridge_kernel_px, self.cfg.ridge_k_sigma)?;
-        let mut lines = Vector::<Vec4i>::new();
-        imgproc::hough_lines_p(
-            &ridge,
-            &mut lines,
-            1.0,
-            std::f64::consts::PI / 360.0,
-            self.cfg.hough_votes,
-            self.cfg.min_segment_frac * w.min(h),
-            self.cfg.max_gap_px,
-        )?;
-        segs.extend(
-            lines
-                .iter()
-                .map(|l| [l[0] as f64, l[1] as f64, l[2] as f64, l[3] as f64]),
-        );
+        let (response, med, sigma) = ridge_response_stats(&work, self.cfg.ridge_kernel_px)?;
         let edges = OrientedEdges::new(&work, self.cfg.canny_low, self.cfg.canny_high)?;
-        segs.extend(edges.segments(&HoughParams {
+        let edge_segs = edges.segments(&HoughParams {
             theta_step_deg: 0.5,
             vote_spread_deg: 5.0,
             min_votes: (self.cfg.min_segment_frac * w.min(h)) as u32,
@@ -148,8 +143,43 @@ impl LineDetector {
             consistency_deg: 12.0,
             max_gap_px: self.cfg.oriented_max_gap_px,
             min_segment_px: self.cfg.min_segment_frac * w.min(h),
-        }));
-        let mut conductors = group_segments(&segs, w, h, &self.cfg);
+        });
+        ridge_k_sigmas
+            .iter()
+            .map(|&k| {
+                let ridge = ridge_mask(&response, med + k * sigma)?;
+                let mut lines = Vector::<Vec4i>::new();
+                imgproc::hough_lines_p(
+                    &ridge,
+                    &mut lines,
+                    1.0,
+                    std::f64::consts::PI / 360.0,
+                    self.cfg.hough_votes,
+                    self.cfg.min_segment_frac * w.min(h),
+                    self.cfg.max_gap_px,
+                )?;
+                let mut segs: Vec<[f64; 4]> = lines
+                    .iter()
+                    .map(|l| [l[0] as f64, l[1] as f64, l[2] as f64, l[3] as f64])
+                    .collect();
+                segs.extend_from_slice(&edge_segs);
+                self.conductors_from(&segs, w, h, s, w0, h0)
+            })
+            .collect()
+    }
+
+    /// Group one threshold's segments into conductors (working size `w` × `h`, scale `s` from the input's
+    /// `w0` × `h0`) and draw the soft map.
+    fn conductors_from(
+        &self,
+        segs: &[[f64; 4]],
+        w: f64,
+        h: f64,
+        s: f64,
+        w0: i32,
+        h0: i32,
+    ) -> Result<LineDetection, LinesError> {
+        let mut conductors = group_segments(segs, w, h, &self.cfg);
         // Back to input coordinates.
         let inv = 1.0 / s;
         for c in &mut conductors {
@@ -188,11 +218,17 @@ impl LineDetector {
     }
 }
 
-/// Binary mask of thin ridges (dark or bright), thresholded robustly against the image's own response.
-fn ridge_mask(gray: &Mat, k: i32, k_sigma: f64) -> Result<Mat, LinesError> {
-    let (r, t) = ridge_response(gray, k, k_sigma)?;
+/// Binary mask of thin ridges (dark or bright), thresholded robustly against the image's own response
+/// (`response`: [`ridge_response`]).
+fn ridge_mask(response: &Mat, t: f64) -> Result<Mat, LinesError> {
     let mut mask = Mat::default();
-    imgproc::threshold(&r, &mut mask, t.min(250.0), 255.0, imgproc::THRESH_BINARY)?;
+    imgproc::threshold(
+        response,
+        &mut mask,
+        t.min(250.0),
+        255.0,
+        imgproc::THRESH_BINARY,
+    )?;
     let mut mask8 = Mat::default();
     mask.convert_to(&mut mask8, CV_8U, 1.0, 0.0)?;
     Ok(mask8)
@@ -206,6 +242,12 @@ fn ridge_mask(gray: &Mat, k: i32, k_sigma: f64) -> Result<Mat, LinesError> {
 /// levels, and that step alone doubled the threshold between neighbouring frames of one flight (the wires of
 /// one frame passed, the next frame's did not).
 pub fn ridge_response(gray: &Mat, k: i32, k_sigma: f64) -> Result<(Mat, f64), LinesError> {
+    let (r, med, sigma) = ridge_response_stats(gray, k)?;
+    Ok((r, med + k_sigma * sigma))
+}
+
+/// The ridge response of [`ridge_response`] with its median and robust σ (1.4826 · MAD).
+fn ridge_response_stats(gray: &Mat, k: i32) -> Result<(Mat, f64, f64), LinesError> {
     let mut grayf = Mat::default();
     gray.convert_to(&mut grayf, cv::CV_32F, 1.0, 0.0)?;
     let mut blur = Mat::default();
@@ -231,7 +273,7 @@ pub fn ridge_response(gray: &Mat, k: i32, k_sigma: f64) -> Result<(Mat, f64), Li
     // At least one grey level: on smooth frames (sky, the take-off pad) the MAD falls to a fraction of a
     // level and the sensor's noise would pass.
     let mad = (*v.select_nth_unstable_by(mid, f32::total_cmp).1 as f64).max(1.0);
-    Ok((r, med as f64 + k_sigma * 1.4826 * mad))
+    Ok((r, med as f64, 1.4826 * mad))
 }
 
 fn normal_form(s: &[f64; 4]) -> (f64, f64) {

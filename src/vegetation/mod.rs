@@ -142,14 +142,11 @@ pub struct KnownTower {
 }
 
 impl VegetationConfig {
-    /// The 2-D line detectors the stage runs: `lines`, and `lines` at `lines_second_k_sigma`.
-    pub fn line_detectors(&self) -> Vec<LineDetector> {
-        std::iter::once(self.lines.clone())
-            .chain(self.lines_second_k_sigma.map(|k| LineConfig {
-                ridge_k_sigma: k,
-                ..self.lines.clone()
-            }))
-            .map(LineDetector::new)
+    /// The ridge thresholds (σ) the stage's 2-D line detector runs at: `lines`' own, then
+    /// `lines_second_k_sigma`.
+    pub fn line_k_sigmas(&self) -> Vec<f64> {
+        std::iter::once(self.lines.ridge_k_sigma)
+            .chain(self.lines_second_k_sigma)
             .collect()
     }
 
@@ -294,8 +291,9 @@ pub struct VegetationStage {
     mount: MountConfig,
     frame: GroundFrame,
     requirement: Requirement,
-    /// The 2-D line detector at `cfg.lines` and, with `cfg.lines_second_k_sigma`, at that threshold.
-    detectors: Vec<LineDetector>,
+    detector: LineDetector,
+    /// [`VegetationConfig::line_k_sigmas`].
+    line_k_sigmas: Vec<f64>,
     boxes: Box<dyn TreeBoxSource>,
     spans: SpanTracker,
     ground: GroundModel,
@@ -508,7 +506,8 @@ impl VegetationStage {
             })
             .collect();
         Ok(Self {
-            detectors: cfg.line_detectors(),
+            detector: LineDetector::new(cfg.lines.clone()),
+            line_k_sigmas: cfg.line_k_sigmas(),
             spans: SpanTracker::new(cfg.spans),
             ground: GroundModel::new(0.0, cfg.ground),
             cfg,
@@ -577,7 +576,8 @@ impl VegetationStage {
             &self.rig,
             inp.left_rect,
             inp.right_rect,
-            &self.detectors,
+            &self.detector,
+            &self.line_k_sigmas,
             d_range,
             &self.cfg.conductors,
         )?;
