@@ -534,32 +534,6 @@ fn grow_fit(
 }
 
 /// Detect and refine conductors in one rectified image; duplicates (both boundaries of one wire) merged.
-/// Whether ≥ 90 % of a detected piece's chord (sampled every 10 px) lies within 2 px of one of `curves`
-/// inside its extent.
-fn covered(c: &Conductor, curves: &[Curve2d]) -> bool {
-    let [e0, e1] = c.endpoints;
-    let len = (e1[0] - e0[0]).hypot(e1[1] - e0[1]);
-    let n = ((len / 10.0).ceil() as usize).max(2);
-    let samples: Vec<[f64; 2]> = (0..=n)
-        .map(|i| {
-            let f = i as f64 / n as f64;
-            [e0[0] + f * (e1[0] - e0[0]), e0[1] + f * (e1[1] - e0[1])]
-        })
-        .collect();
-    curves.iter().any(|o| {
-        let near = samples
-            .iter()
-            .filter(|p| {
-                let d = [p[0] - o.origin[0], p[1] - o.origin[1]];
-                let t = d[0] * o.dir[0] + d[1] * o.dir[1];
-                let q = o.at(t);
-                t >= o.t_min && t <= o.t_max && (p[0] - q[0]).hypot(p[1] - q[1]) < 2.0
-            })
-            .count();
-        near * 10 >= samples.len() * 9
-    })
-}
-
 /// The 2-D detector runs once per ridge threshold in `ridge_k_sigmas` (σ; empty: its own), and the
 /// runs' refined curves are pooled (the longest curve of a wire kept): the vegetation stage uses two
 /// thresholds, each finding wires the other loses.
@@ -580,16 +554,15 @@ pub fn curves_in_image(
         ridge_k_sigmas
     };
     let mut curves: Vec<Curve2d> = Vec::new();
-    for (k, det) in detector.detect_at(&gray, ks)?.iter().enumerate() {
-        let known = curves.len();
-        for c in &det.conductors {
-            // A later run's piece that the earlier runs' curves already cover is not refined again (the
-            // refinement and tracing are most of the stage's conductor time).
-            if k > 0 && covered(c, &curves[..known]) {
-                continue;
-            }
-            curves.extend(refine_curve(&resp, thresh, c, cfg));
-        }
+    // Every run's pieces are refined, also those a curve of another run covers: refined and traced from a
+    // different piece, the same wire's curve can come out longer (skipping covered pieces measured worse,
+    // docs/vegetation.md session 17); the duplicates go below.
+    for det in detector.detect_at(&gray, ks)? {
+        curves.extend(
+            det.conductors
+                .iter()
+                .filter_map(|c| refine_curve(&resp, thresh, c, cfg)),
+        );
     }
     curves.sort_by_key(|c| std::cmp::Reverse(c.points.len()));
     let mut out: Vec<Curve2d> = Vec::new();
