@@ -277,6 +277,8 @@ struct TreeTrack {
     last_severity: ClearanceSeverity,
     /// A "possible violation" notice went out for this tree (inside the requirement, not yet confirmed).
     possible_noticed: bool,
+    /// A "far side only" notice went out for this tree ([`Clearance::tree_side_observed`] false).
+    far_side_noticed: bool,
     /// Ground points within this distance of the top are not kept: the crown hides the ground there
     /// (1.5 crown radii + 1 m, the largest over its sightings).
     mask_r_m: f64,
@@ -1149,6 +1151,7 @@ impl VegetationStage {
                         truth_id: None,
                         last_severity: ClearanceSeverity::Ok,
                         possible_noticed: false,
+                        far_side_noticed: false,
                         mask_r_m: 0.0,
                         log: Vec::new(),
                     });
@@ -1713,6 +1716,28 @@ impl VegetationStage {
                     c.required_m,
                     te.sightings,
                     self.cfg.min_sightings_alarm
+                ),
+            });
+        }
+        // A clearance taken to the far side's conductors only says little about the tree's own side: the
+        // crew hears of it (information, once per tree) while a pass on that side can still measure it.
+        for c in out
+            .clearances
+            .iter()
+            .filter(|c| c.tree_side_observed == Some(false))
+        {
+            let t = &mut self.trees[c.tree];
+            if t.far_side_noticed {
+                continue;
+            }
+            t.far_side_noticed = true;
+            let te = &out.trees[c.tree];
+            out.alarms.push(Alarm {
+                t_us: out.t_us,
+                severity: Severity::Info,
+                text: format!(
+                    "vegetation: tree {:.1} m high measured only against the far side's conductors ({:.1} m): its own side's phases were not seen beside it, pass on the tree's side to measure its clearance",
+                    te.height_m, c.distance_m
                 ),
             });
         }
