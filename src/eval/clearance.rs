@@ -1111,9 +1111,8 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
         ),
         clearance_rmse_m: rmse(&cl_err),
         tree_distance_rmse_m: rmse(
-            &per_tree
+            &near
                 .iter()
-                .filter(|t| t.distance_true_m.is_some_and(|d| d <= 15.0))
                 .filter_map(|t| t.distance_err_m)
                 .collect::<Vec<_>>(),
         ),
