@@ -237,7 +237,19 @@ pub fn eval_clearance(a: EvalClearanceArgs) -> Result<()> {
             r.clearances_far_side_only.to_string(),
         ),
         (
-            "  > 1 m too large / of them flagged far-side",
+            "  … with the unseen phases' predictions where nearer",
+            f(r.tree_distance_rmse_nearest_m),
+        ),
+        (
+            "  with an unseen phase predicted nearer (RMSE m)",
+            format!(
+                "{} ({})",
+                r.clearances_unseen_phase,
+                f(r.unseen_phase_rmse_m)
+            ),
+        ),
+        (
+            "  > 1 m too large / of them flagged",
             format!(
                 "{} / {}",
                 r.distance_overestimated, r.distance_overestimated_flagged

@@ -450,7 +450,7 @@ fn live_sim_flight(
     let (towers, _, _, _) = sim::truth::static_truth(&s.world);
     let line = write(
         "line.toml",
-        sim::sim_line_file(&cfg.name, &cfg.line, &towers).as_bytes(),
+        sim::sim_line_file(&s.world, &towers).as_bytes(),
     )?;
     let rig_file = dir.join("rig.yml");
     s.rig.save(&rig_file)?;

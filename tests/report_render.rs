@@ -184,8 +184,9 @@ fn journal_from_truth(dir: &Path) -> usize {
             sigma_h_m: 0.6,
             sigma_v_m: 0.6,
             confidence: 0.7,
-            // Tree 1's clearance was taken to the far side's conductors only: the report must say so.
-            attrs: serde_json::json!({"height_m": t["height_m"], "distance_m": if violates { 3.1 } else { 9.0 }, "severity": if violates { "critical" } else { "info" }, "tree_side_observed": k != 1}),
+            // Tree 1's clearance was taken to the far side's conductors only, and tree 3 has a phase
+            // predicted nearer than measured that was not seen: the report must say both.
+            attrs: serde_json::json!({"height_m": t["height_m"], "distance_m": if violates { 3.1 } else { 9.0 }, "severity": if violates { "critical" } else { "info" }, "tree_side_observed": k != 1, "unseen_phase_m": if k == 3 { Some(5.2) } else { None }}),
             evidence: Some(Evidence {
                 crop: Some(crop),
                 frame: None,
@@ -347,6 +348,7 @@ fn report_of_a_simulated_flight_in_chromium_pdftoppm_and_gis_readers() {
     assert_eq!(table_rows(&dom, "conductors"), 3);
     assert_eq!(table_rows(&dom, "vegetation"), n - 27);
     assert_eq!(dom.matches("(far side only)").count(), 1);
+    assert_eq!(dom.matches("9 (unseen phase ≈ 5.2)").count(), 1);
     assert_eq!(table_rows(&dom, "alarms"), 2);
     assert_eq!(
         table_rows(&dom, "marks"),

@@ -188,3 +188,41 @@ fn flights_keep_clear_of_towers_conductors_and_trees() {
         );
     }
 }
+
+/// The line file a recording carries gives each tower's conductor attachment points: the k-th phase of
+/// tower i is where span i's conductor k starts, and of tower i + 1 where it ends (to the rendered
+/// polyline's first and last points, whose axis hangs the conductor's radius, 1.35 cm, below the string
+/// bottom).
+#[test]
+fn the_line_files_phases_are_where_the_conductors_hang() {
+    let sim = Simulation::load(&sim_common::demo_scene(), 0.2, None).unwrap();
+    let (towers, _, _, _) = static_truth(&sim.world);
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("line.toml");
+    std::fs::write(&p, linescout::sim::sim_line_file(&sim.world, &towers)).unwrap();
+    let line = linescout::report::line::LineFile::load(&p).unwrap();
+    let w = &sim.world;
+    let at = |i: usize, k: usize| {
+        let ph = line.tower_phases(i)[k];
+        w.towers[i] + w.line_right * ph.offset_m + nalgebra::Vector3::z() * ph.attach_height_m
+    };
+    assert_eq!(line.tower_phases(0).len(), 6);
+    let mut checked = 0;
+    for c in &w.conductors {
+        let (a, b) = (c.points[0], *c.points.last().unwrap());
+        assert!(
+            (at(c.span, c.phase) - a).norm() < 0.02,
+            "span {} phase {}",
+            c.span,
+            c.phase
+        );
+        assert!(
+            (at(c.span + 1, c.phase) - b).norm() < 0.02,
+            "span {} phase {}",
+            c.span,
+            c.phase
+        );
+        checked += 1;
+    }
+    assert_eq!(checked, 6 * (w.towers.len() - 1));
+}

@@ -158,6 +158,10 @@ pub struct TreeScore {
     pub severity: Option<ClearanceSeverity>,
     /// The stage's [`crate::vegetation::Clearance::tree_side_observed`] for this tree.
     pub tree_side_observed: Option<bool>,
+    /// The stage's [`crate::vegetation::Clearance::unseen_phase`] for this tree: predicted distance and
+    /// offset of the phase.
+    pub unseen_phase_m: Option<f64>,
+    pub unseen_phase_offset_m: Option<f64>,
     pub violating_true: bool,
     /// Diagnostics of a measured tree (session 6). Frames it was measured in, the median distance from
     /// the camera to its true top then, and how many of those sightings had the box cut at the image
@@ -278,6 +282,14 @@ pub struct ClearanceEval {
     /// only (`tree_side_observed` false), and of the measured trees whose distance is more than 1 m too
     /// large (against another phase than the nearest), how many were so flagged: the flag's recall.
     pub clearances_far_side_only: usize,
+    /// Measured trees (within 15 m of a conductor) with an unseen phase predicted nearer
+    /// ([`crate::vegetation::Clearance::unseen_phase`]); `distance_overestimated_flagged` counts either
+    /// flag. `unseen_phase_rmse_m`: those predictions against the true distance.
+    pub clearances_unseen_phase: usize,
+    pub unseen_phase_rmse_m: f64,
+    /// `tree_distance_rmse_m` with each distance the smaller of the measured one and the unseen phase's
+    /// prediction (what the crew is told to expect at worst).
+    pub tree_distance_rmse_nearest_m: f64,
     pub distance_overestimated: usize,
     pub distance_overestimated_flagged: usize,
     pub violations_true: usize,
@@ -862,6 +874,8 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
             closest_conductor_offset_m: None,
             severity: None,
             tree_side_observed: None,
+            unseen_phase_m: None,
+            unseen_phase_offset_m: None,
             violating_true: violating.contains(&ti),
             frames: Vec::new(),
             range_m: None,
@@ -905,6 +919,8 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
                     });
                     s.severity = Some(c.severity);
                     s.tree_side_observed = c.tree_side_observed;
+                    s.unseen_phase_m = c.unseen_phase.map(|u| u.distance_m);
+                    s.unseen_phase_offset_m = c.unseen_phase.map(|u| u.offset_m);
                 }
             }
         }
@@ -1120,10 +1136,26 @@ pub fn evaluate(dir: &Path, opt: &ClearanceOptions) -> Result<ClearanceEval, Eva
             .iter()
             .filter(|t| t.distance_m.is_some() && t.tree_side_observed == Some(false))
             .count(),
+        clearances_unseen_phase: near.iter().filter(|t| t.unseen_phase_m.is_some()).count(),
+        unseen_phase_rmse_m: rmse(
+            &near
+                .iter()
+                .filter_map(|t| Some(t.unseen_phase_m? - t.distance_true_m?))
+                .collect::<Vec<_>>(),
+        ),
+        tree_distance_rmse_nearest_m: rmse(
+            &near
+                .iter()
+                .filter_map(|t| {
+                    let d = t.distance_m?.min(t.unseen_phase_m.unwrap_or(f64::INFINITY));
+                    Some(d - t.distance_true_m?)
+                })
+                .collect::<Vec<_>>(),
+        ),
         distance_overestimated: over.len(),
         distance_overestimated_flagged: over
             .iter()
-            .filter(|t| t.tree_side_observed == Some(false))
+            .filter(|t| t.tree_side_observed == Some(false) || t.unseen_phase_m.is_some())
             .count(),
         violations_true: violating.len(),
         violations_found: found.intersection(&violating).count(),

@@ -125,15 +125,17 @@ impl VegetationSetup {
     }
 }
 
-/// The line file's towers, for the vegetation stage's tower exclusion.
+/// The line file's towers, for the vegetation stage's tower exclusion and phase geometry.
 pub fn known_towers(line: &crate::report::line::LineFile) -> Vec<KnownTower> {
     line.towers
         .iter()
-        .map(|t| KnownTower {
+        .enumerate()
+        .map(|(i, t)| KnownTower {
             lat_deg: t.lat_deg,
             lon_deg: t.lon_deg,
             base_alt_m: t.base_alt_m,
             height_m: t.height_m,
+            phases: line.tower_phases(i).to_vec(),
         })
         .collect()
 }

@@ -17,6 +17,19 @@ pub struct LineTower {
     pub base_alt_m: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub height_m: Option<f64>,
+    /// Where this tower holds its conductors (the line's `phases` where empty).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub phases: Vec<LinePhase>,
+}
+
+/// A conductor's attachment point on a tower (the bottom of its suspension string), from the tower's
+/// structure drawing: lateral offset from the tower axis (+ right looking along the line, towards the
+/// next tower) and height above the tower's base. Phases are listed in the same order on every tower,
+/// so the k-th of two neighbouring towers hold the same conductor.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LinePhase {
+    pub offset_m: f64,
+    pub attach_height_m: f64,
 }
 
 /// A line's geometry as a utility keeps it. Spans run between consecutive towers.
@@ -32,6 +45,12 @@ pub struct LineFile {
     /// reach 4–8 m from the tower axis, plus the position error).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tower_radius_m: Option<f64>,
+    /// The conductors' attachment points of every tower that does not list its own (one tower design).
+    /// Optional: with them (and the towers' `base_alt_m`), the vegetation stage predicts where a phase
+    /// it did not observe beside a tree runs, and says when that phase may be nearer than the measured
+    /// clearance.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub phases: Vec<LinePhase>,
     pub towers: Vec<LineTower>,
 }
 
@@ -91,7 +110,38 @@ impl LineFile {
                 )));
             }
         }
+        let n_phases = line.tower_phases(0).len();
+        for (i, t) in line.towers.iter().enumerate() {
+            let ph = line.tower_phases(i);
+            if ph.len() != n_phases {
+                return Err(invalid(format!(
+                    "tower {}: {} phases where tower {} has {} (every tower lists its conductors in the same order)",
+                    t.id,
+                    ph.len(),
+                    line.towers[0].id,
+                    n_phases
+                )));
+            }
+            let valid = |p: &&LinePhase| {
+                p.offset_m.is_finite() && p.attach_height_m.is_finite() && p.attach_height_m > 0.0
+            };
+            if let Some(p) = ph.iter().find(|p| !valid(p)) {
+                return Err(invalid(format!(
+                    "tower {}: phase offset {} m / attachment height {} m (need finite metres, the height above the base)",
+                    t.id, p.offset_m, p.attach_height_m
+                )));
+            }
+        }
         Ok(line)
+    }
+
+    /// Tower `i`'s conductor attachment points: its own, else the line's.
+    pub fn tower_phases(&self, i: usize) -> &[LinePhase] {
+        match self.towers.get(i) {
+            Some(t) if !t.phases.is_empty() => &t.phases,
+            Some(_) => &self.phases,
+            None => &[],
+        }
     }
 
     pub fn to_toml(&self) -> String {
@@ -215,6 +265,16 @@ mod tests {
             voltage_kv: Some(110.0),
             required_clearance_m: None,
             tower_radius_m: None,
+            phases: vec![
+                LinePhase {
+                    offset_m: -4.0,
+                    attach_height_m: 20.0,
+                },
+                LinePhase {
+                    offset_m: 4.0,
+                    attach_height_m: 20.0,
+                },
+            ],
             towers: (0..3)
                 .map(|i| LineTower {
                     id: format!("T{}", i + 10),
@@ -222,6 +282,7 @@ mod tests {
                     lon_deg: 8.0 + 200.0 * i as f64 / mlon,
                     base_alt_m: None,
                     height_m: None,
+                    phases: Vec::new(),
                 })
                 .chain(std::iter::once(LineTower {
                     id: "T13".into(),
@@ -229,6 +290,17 @@ mod tests {
                     lon_deg: 8.0 + 400.0 / mlon,
                     base_alt_m: None,
                     height_m: None,
+                    // A taller tower of the same design.
+                    phases: vec![
+                        LinePhase {
+                            offset_m: -4.0,
+                            attach_height_m: 24.0,
+                        },
+                        LinePhase {
+                            offset_m: 4.0,
+                            attach_height_m: 24.0,
+                        },
+                    ],
                 }))
                 .collect(),
         }
@@ -264,6 +336,13 @@ mod tests {
         let j = dir.path().join("line.json");
         std::fs::write(&j, serde_json::to_string(&line()).unwrap()).unwrap();
         assert_eq!(LineFile::load(&j).unwrap(), line());
+        assert_eq!(line().tower_phases(1)[0].attach_height_m, 20.0);
+        assert_eq!(line().tower_phases(3)[0].attach_height_m, 24.0);
+        let mut bad = line();
+        bad.towers[3].phases.pop();
+        std::fs::write(&p, bad.to_toml()).unwrap();
+        let e = LineFile::load(&p).unwrap_err().to_string();
+        assert!(e.contains("T13: 1 phases where tower T10 has 2"), "{e}");
         std::fs::write(&p, "name = \"x\"\ntowers = []\n").unwrap();
         let e = LineFile::load(&p).unwrap_err().to_string();
         assert!(

@@ -200,10 +200,14 @@ fn conductors(con: &[&Item]) -> Table {
     }
 }
 
-/// A tree's clearance; measured to the far side's conductors only, the nearest phase was not seen beside
-/// it and the true clearance may be smaller (`tree_side_observed` false), which the cell says.
+/// A tree's clearance, and what the cell must say when the true clearance may be smaller: a phase the
+/// line file puts nearer was not seen beside the tree (`unseen_phase_m`, its predicted distance), or only
+/// the far side's conductors were (`tree_side_observed` false).
 fn distance_cell(f: &Finding) -> String {
     let d = attr(f, &["distance_m", "clearance_m"]);
+    if let Some(u) = f.attrs.get("unseen_phase_m").and_then(|v| v.as_f64()) {
+        return format!("{d} (unseen phase ≈ {u:.1})");
+    }
     match f.attrs.get("tree_side_observed") {
         Some(serde_json::Value::Bool(false)) => format!("{d} (far side only)"),
         _ => d,

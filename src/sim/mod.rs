@@ -496,7 +496,7 @@ pub fn record(opts: &RecordOptions) -> Result<RecordSummary> {
     // The tower list a utility would hand over with the job, so reports name towers and spans.
     write(
         &out.join("line.toml"),
-        sim_line_file(&cfg.name, &cfg.line, &gt.towers).as_bytes(),
+        sim_line_file(&sim.world, &gt.towers).as_bytes(),
     )?;
     let manifest = Manifest {
         scene: cfg.name.clone(),
@@ -567,21 +567,46 @@ pub fn render_still(scene: &Path, t_s: f64, scale: f64, stem: &Path) -> Result<(
     Ok((lp, rp))
 }
 
-/// `line.toml` of a simulated line: its towers in order (IDs "T0", "T1", …).
-pub fn sim_line_file(name: &str, line: &scene::LineConfig, towers: &[truth::TowerTruth]) -> String {
+/// `line.toml` of a simulated line: its towers in order (IDs "T0", "T1", …), each with its conductors'
+/// attachment points (string bottoms: offset from the tower axis along `line_right`, height above the
+/// base), as a utility's structure drawings would give them.
+pub fn sim_line_file(world: &scene::World, towers: &[truth::TowerTruth]) -> String {
+    let line = &world.cfg.line;
     crate::report::line::LineFile {
-        name: name.to_string(),
+        name: world.cfg.name.clone(),
         voltage_kv: Some(line.voltage_kv),
         required_clearance_m: Some(line.required_clearance_m),
         tower_radius_m: None,
+        phases: Vec::new(),
         towers: towers
             .iter()
-            .map(|t| crate::report::line::LineTower {
-                id: format!("T{}", t.id),
-                lat_deg: t.base.lat_deg,
-                lon_deg: t.base.lon_deg,
-                base_alt_m: Some(t.base.alt_m),
-                height_m: Some(t.height_m),
+            .enumerate()
+            .map(|(i, t)| {
+                let base = world.towers.get(i).copied();
+                let mut ins: Vec<&scene::InsulatorInfo> =
+                    world.insulators.iter().filter(|s| s.tower == i).collect();
+                ins.sort_by_key(|s| s.position);
+                let phases = base
+                    .map(|b| {
+                        ins.iter()
+                            .map(|s| {
+                                let d = nalgebra::Vector3::from(s.bottom_enu) - b.coords;
+                                crate::report::line::LinePhase {
+                                    offset_m: d.dot(&world.line_right),
+                                    attach_height_m: d.z,
+                                }
+                            })
+                            .collect()
+                    })
+                    .unwrap_or_default();
+                crate::report::line::LineTower {
+                    id: format!("T{}", t.id),
+                    lat_deg: t.base.lat_deg,
+                    lon_deg: t.base.lon_deg,
+                    base_alt_m: Some(t.base.alt_m),
+                    height_m: Some(t.height_m),
+                    phases,
+                }
             })
             .collect(),
     }
@@ -595,15 +620,15 @@ pub fn record_or_reuse(opts: &RecordOptions) -> Result<RecordSummary> {
             .map_err(|e| {
                 SimError::Options(format!("{}: {e}", opts.out.join(&m.ground_truth).display()))
             })?;
-        // Recordings made before line.toml existed get one (the scene is the same: same fingerprint).
-        if !opts.out.join("line.toml").is_file() {
+        // Recordings made before line.toml existed, or before it gave the towers' phases, get the
+        // current one (the scene is the same: same fingerprint).
+        let line_path = opts.out.join("line.toml");
+        let current = crate::report::line::LineFile::load(&line_path)
+            .is_ok_and(|l| !l.tower_phases(0).is_empty());
+        if !current {
             let sim = Simulation::load(&opts.scene, opts.scale, opts.seed)?;
             let (towers, _, _, _) = truth::static_truth(&sim.world);
-            let cfg = &sim.world.cfg;
-            write(
-                &opts.out.join("line.toml"),
-                sim_line_file(&cfg.name, &cfg.line, &towers).as_bytes(),
-            )?;
+            write(&line_path, sim_line_file(&sim.world, &towers).as_bytes())?;
         }
         let len = |k: &str| gt.get(k).and_then(|v| v.as_array()).map_or(0, |a| a.len());
         let violations = gt.get("spans").and_then(|v| v.as_array()).map_or(0, |a| {

@@ -125,13 +125,22 @@ pub struct VegetationConfig {
     /// Conductors and trees within this horizontal distance of the line's centre (between the towers) are
     /// "at the centre" for [`Clearance::tree_side_observed`] (m).
     pub line_centre_half_width_m: f64,
+    /// An observed conductor is a candidate for a phase of the line file whose lateral offset is within
+    /// this distance of its own (m); sag hypotheses within it agree ([`Clearance::unseen_phase`]).
+    pub phase_match_m: f64,
+    /// An unobserved phase is reported when predicted nearer than the measured clearance by more than
+    /// this (m).
+    pub unseen_phase_margin_m: f64,
+    /// The largest mid-span sag taken as plausible, as a fraction of the span (transmission conductors
+    /// sag 2–4 % of the span; 6 % leaves room for hot, heavily loaded lines).
+    pub max_sag_span_fraction: f64,
     /// A tree seen fewer times than this raises no alarm and at most a warning-level clearance: a box
     /// seen once (a one-off detection on texture or steel) is not a violation until it is seen again.
     pub min_sightings_alarm: usize,
 }
 
 /// A tower of the inspected line, as its line file gives it.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct KnownTower {
     pub lat_deg: f64,
     pub lon_deg: f64,
@@ -139,6 +148,9 @@ pub struct KnownTower {
     /// excluded.
     pub base_alt_m: Option<f64>,
     pub height_m: Option<f64>,
+    /// Its conductors' attachment points (`LineFile::tower_phases`), in the same order on every tower;
+    /// empty when the line file gives none. Used only with `base_alt_m`.
+    pub phases: Vec<crate::report::line::LinePhase>,
 }
 
 impl VegetationConfig {
@@ -183,6 +195,9 @@ impl VegetationConfig {
             // horizontal error; the demo's false tree on tower 1 lay 1.3 m from its axis.
             tower_exclusion_m: 5.0,
             line_centre_half_width_m: 1.0,
+            phase_match_m: 1.5,
+            unseen_phase_margin_m: 0.5,
+            max_sag_span_fraction: 0.06,
             min_sightings_alarm: 2,
         }
     }
@@ -234,6 +249,19 @@ pub struct Clearance {
     /// clearance may be smaller than `distance_m` (inspect the tree from its side). `None` without the
     /// line's towers (no line file), where the sides are unknown.
     pub tree_side_observed: Option<bool>,
+    /// A phase of the line that was not observed beside the tree, predicted from the line file's tower
+    /// geometry (attachment points) and the sag of the phases that were observed, is nearer to the tree
+    /// than `distance_m`: its predicted distance (m) and lateral offset from the line's centre (m, + right).
+    /// The measured clearance may then be too large (inspect the tree from nearer that phase). `None`
+    /// when every phase nearer than `distance_m` was observed, or without phases in the line file.
+    pub unseen_phase: Option<UnseenPhase>,
+}
+
+/// See [`Clearance::unseen_phase`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct UnseenPhase {
+    pub distance_m: f64,
+    pub offset_m: f64,
 }
 
 /// What one frame changed, plus the current state.
@@ -279,6 +307,8 @@ struct TreeTrack {
     possible_noticed: bool,
     /// A "far side only" notice went out for this tree ([`Clearance::tree_side_observed`] false).
     far_side_noticed: bool,
+    /// An "unseen phase" notice went out for this tree ([`Clearance::unseen_phase`]).
+    unseen_phase_noticed: bool,
     /// Ground points within this distance of the top are not kept: the crown hides the ground there
     /// (1.5 crown radii + 1 m, the largest over its sightings).
     mask_r_m: f64,
@@ -307,6 +337,9 @@ pub struct VegetationStage {
     /// The line's towers in the ground frame: axis base (at the ground frame's origin height when the
     /// line file has no base height) and top z (when base and height are known).
     towers_enu: Vec<(Point3<f64>, Option<f64>)>,
+    /// Per tower, its phases' (offset m, attachment z in the ground frame); empty without the line
+    /// file's phases or the tower's base height.
+    phases_enu: Vec<Vec<(f64, f64)>>,
 }
 
 /// The nearest tower whose axis is within `radius_m` of `top` horizontally and whose top (when known) is
@@ -325,28 +358,158 @@ fn tower_near(
         .min_by(|a, b| a.0.total_cmp(&b.0))
 }
 
+/// `p` against the segment from `a` to `b` (horizontally): (fraction along it, unclamped; signed offset,
+/// m, + to the right looking from `a` to `b`; segment length m). `None` for a degenerate segment.
+fn segment_frac_offset(
+    a: &Point3<f64>,
+    b: &Point3<f64>,
+    p: &Point3<f64>,
+) -> Option<(f64, f64, f64)> {
+    let (dx, dy) = (b.x - a.x, b.y - a.y);
+    let len = dx.hypot(dy);
+    if len < 1e-6 {
+        return None;
+    }
+    let (ux, uy) = (dx / len, dy / len);
+    let (px, py) = (p.x - a.x, p.y - a.y);
+    Some(((px * ux + py * uy) / len, px * uy - py * ux, len))
+}
+
+/// The tower-to-tower segment nearest `p` horizontally: (its index, `p`'s fraction along it clamped to
+/// 0..1, signed offset m). `None` with fewer than two towers.
+fn segment_coords(
+    towers: &[(Point3<f64>, Option<f64>)],
+    p: &Point3<f64>,
+) -> Option<(usize, f64, f64)> {
+    towers
+        .windows(2)
+        .enumerate()
+        .filter_map(|(i, w)| {
+            let (f, off, len) = segment_frac_offset(&w[0].0, &w[1].0, p)?;
+            let fc = f.clamp(0.0, 1.0);
+            // Distance to the segment: across it, plus along it beyond an end.
+            let dist = off.hypot((f - fc) * len);
+            Some((dist, i, fc, off))
+        })
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, i, f, off)| (i, f, off))
+}
+
 /// Signed horizontal offset of `p` from the line's centre (m, + to the right looking from the first tower
 /// to the last): from the tower-to-tower segment nearest `p` horizontally. `None` with fewer than two
 /// towers.
 fn line_offset_m(towers: &[(Point3<f64>, Option<f64>)], p: &Point3<f64>) -> Option<f64> {
-    towers
-        .windows(2)
-        .filter_map(|w| {
-            let (a, b) = (&w[0].0, &w[1].0);
-            let (dx, dy) = (b.x - a.x, b.y - a.y);
-            let len = dx.hypot(dy);
-            if len < 1e-6 {
-                return None;
+    segment_coords(towers, p).map(|(_, _, off)| off)
+}
+
+/// Each phase's straight chord between its attachment points on towers `seg` and `seg + 1`, at fraction
+/// `f` along the span: (offset m, z m). `None` unless both towers list the same phases.
+fn phase_chords(phases_enu: &[Vec<(f64, f64)>], seg: usize, f: f64) -> Option<Vec<(f64, f64)>> {
+    let (a, b) = (phases_enu.get(seg)?, phases_enu.get(seg + 1)?);
+    if a.is_empty() || a.len() != b.len() {
+        return None;
+    }
+    Some(
+        a.iter()
+            .zip(b)
+            .map(|(pa, pb)| ((1.0 - f) * pa.0 + f * pb.0, (1.0 - f) * pa.1 + f * pb.1))
+            .collect(),
+    )
+}
+
+/// The nearest phase not observed beside a tree, predicted from the line's geometry
+/// ([`Clearance::unseen_phase`]).
+///
+/// `observed`: (offset m, z m) of the conductors trusted beside the tree, at its position along the span.
+/// Each is a candidate for every phase whose attachment offset is within `phase_match_m`, with the sag
+/// (its phase's chord minus its height) that makes it that phase; the sag most observed conductors agree
+/// on (every tied one, to be safe: one conductor alone cannot tell an upper phase from the lower one at
+/// the same offset) says which phases were seen. Every other phase runs at its chord minus that sag,
+/// scaled along the span as a parabola's (f (1 − f)). Its distance to the crown is the same low quantile
+/// of the crown points' distances the measured clearance uses, taken across the line (lateral and
+/// vertical: the conductor runs nearly straight along the span over a crown's width). The nearest such
+/// phase is returned when it is nearer than `measured_m` by more than the margin.
+#[allow(clippy::too_many_arguments)]
+fn unseen_phase(
+    towers: &[(Point3<f64>, Option<f64>)],
+    phases_enu: &[Vec<(f64, f64)>],
+    top: &Point3<f64>,
+    crown: &[Point3<f64>],
+    observed: &[(f64, f64)],
+    measured_m: f64,
+    quantile: f64,
+    cfg: &VegetationConfig,
+) -> Option<UnseenPhase> {
+    let (seg, f, _) = segment_coords(towers, top)?;
+    let chords = phase_chords(phases_enu, seg, f)?;
+    let (a, b) = (&towers[seg].0, &towers[seg + 1].0);
+    let span_m = (b.x - a.x).hypot(b.y - a.y);
+    // A conductor hangs below its chord (1 m of slack for the fit), at mid-span by at most
+    // `max_sag_span_fraction` of the span, and as a parabola f (1 − f) along it. This is what tells an
+    // upper phase from the lower one at the same offset: taken for the other, a conductor would hang
+    // a level's spacing (5 m per level in the simulator) higher or lower than its chord allows.
+    let shape = |f: f64| (f * (1.0 - f)).max(1e-3);
+    let max_sag_m = cfg.max_sag_span_fraction * span_m * shape(f) / 0.25 + 1.0;
+    let plausible = |sag: f64| (-1.0..=max_sag_m).contains(&sag);
+    let mut cand: Vec<(usize, usize, f64)> = Vec::new();
+    for (ci, (o, z)) in observed.iter().enumerate() {
+        for (k, (ok, zk)) in chords.iter().enumerate() {
+            let sag = zk - z;
+            if (o - ok).abs() <= cfg.phase_match_m && plausible(sag) {
+                cand.push((ci, k, sag));
             }
-            let (ux, uy) = (dx / len, dy / len);
-            let (px, py) = (p.x - a.x, p.y - a.y);
-            let along = (px * ux + py * uy).clamp(0.0, len);
-            let off = px * uy - py * ux;
-            let dist = (px - along * ux).hypot(py - along * uy);
-            Some((dist, off))
-        })
-        .min_by(|a, b| a.0.total_cmp(&b.0))
-        .map(|(_, off)| off)
+        }
+    }
+    let tol = cfg.phase_match_m;
+    let support = |sag: f64| {
+        let mut cs: Vec<usize> = cand
+            .iter()
+            .filter(|c| (c.2 - sag).abs() <= tol)
+            .map(|c| c.0)
+            .collect();
+        cs.sort_unstable();
+        cs.dedup();
+        cs.len()
+    };
+    let best = cand.iter().map(|c| support(c.2)).max()?;
+    let mut out: Option<UnseenPhase> = None;
+    for &(_, _, sag) in cand.iter().filter(|c| support(c.2) == best) {
+        for (k, (ok, _)) in chords.iter().enumerate() {
+            if cand.iter().any(|c| c.1 == k && (c.2 - sag).abs() <= tol) {
+                continue;
+            }
+            let mut d: Vec<f64> = crown
+                .iter()
+                .filter_map(|p| {
+                    let (fp, op, _) = segment_frac_offset(a, b, p)?;
+                    let fp = fp.clamp(0.0, 1.0);
+                    let (_, zc) = *phase_chords(phases_enu, seg, fp)?.get(k)?;
+                    let z = zc - sag * shape(fp) / shape(f);
+                    Some((op - ok).hypot(p.z - z))
+                })
+                .collect();
+            if d.is_empty() {
+                continue;
+            }
+            d.sort_by(f64::total_cmp);
+            let dist = d[((d.len() as f64 * quantile) as usize).min(d.len() - 1)];
+            if dist < measured_m - cfg.unseen_phase_margin_m
+                && out.is_none_or(|u| dist < u.distance_m)
+            {
+                out = Some(UnseenPhase {
+                    distance_m: dist,
+                    offset_m: *ok,
+                });
+            }
+        }
+    }
+    tracing::debug!(
+        "unseen phase: tree at ({:.1}, {:.1}, {:.1}), span {seg}: observed {observed:.2?} as (conductor, phase, sag) {cand:.2?}: {out:?} (measured {measured_m:.2} m)",
+        top.x,
+        top.y,
+        top.z
+    );
+    out
 }
 
 /// Whether a conductor on the tree's side of the line was observed beside it (see
@@ -507,6 +670,21 @@ impl VegetationStage {
                 (p, top)
             })
             .collect();
+        let phases_enu = cfg
+            .towers
+            .iter()
+            .map(|t| match t.base_alt_m {
+                Some(alt) => {
+                    let base = frame
+                        .enu_from_geodetic(&crate::geo::Geodetic::new(t.lat_deg, t.lon_deg, alt));
+                    t.phases
+                        .iter()
+                        .map(|p| (p.offset_m, base.z + p.attach_height_m))
+                        .collect()
+                }
+                None => Vec::new(),
+            })
+            .collect();
         Ok(Self {
             detector: LineDetector::new(cfg.lines.clone()),
             line_k_sigmas: cfg.line_k_sigmas(),
@@ -522,6 +700,7 @@ impl VegetationStage {
             last_spans: Vec::new(),
             box_log: Vec::new(),
             towers_enu,
+            phases_enu,
         })
     }
 
@@ -1152,6 +1331,7 @@ impl VegetationStage {
                         last_severity: ClearanceSeverity::Ok,
                         possible_noticed: false,
                         far_side_noticed: false,
+                        unseen_phase_noticed: false,
                         mask_r_m: 0.0,
                         log: Vec::new(),
                     });
@@ -1605,6 +1785,7 @@ impl VegetationStage {
             let top = Point3::from(t.top_enu);
             let mut best: Option<Clearance> = None;
             let mut offsets = Vec::new();
+            let mut observed = Vec::new();
             for c in curves {
                 let (s, _) = c.coords_of(&top);
                 let ext = self.cfg.curve_extend_m;
@@ -1612,7 +1793,11 @@ impl VegetationStage {
                 if !c.trusted_at(s, ext) {
                     continue;
                 }
-                offsets.extend(line_offset_m(&self.towers_enu, &c.point_at(s)));
+                let q = c.point_at(s);
+                if let Some(o) = line_offset_m(&self.towers_enu, &q) {
+                    offsets.push(o);
+                    observed.push((o, q.z));
+                }
                 // Robust minimum: a low quantile of the crown points' distances
                 // (`clearance_quantile`; single mismatches are not the crown).
                 let mut d: Vec<(f64, Point3<f64>)> =
@@ -1644,12 +1829,23 @@ impl VegetationStage {
                         required_m: self.requirement.required_m,
                         closest_conductor_enu: [q.x, q.y, q.z],
                         tree_side_observed: None,
+                        unseen_phase: None,
                     });
                 }
             }
             if let Some(b) = best.as_mut() {
                 b.tree_side_observed = line_offset_m(&self.towers_enu, &top)
                     .map(|o| tree_side_observed(o, &offsets, self.cfg.line_centre_half_width_m));
+                b.unseen_phase = unseen_phase(
+                    &self.towers_enu,
+                    &self.phases_enu,
+                    &top,
+                    &track.crown,
+                    &observed,
+                    b.distance_m,
+                    self.cfg.clearance_quantile,
+                    &self.cfg,
+                );
             }
             out.extend(best);
         }
@@ -1719,6 +1915,39 @@ impl VegetationStage {
                 ),
             });
         }
+        // A phase the line file puts nearer the tree than the conductors measured, but not seen beside
+        // it: the crew hears of it once per tree while a pass nearer that phase can still measure it.
+        // Information, not a warning, even when the prediction lies inside the requirement: it is a
+        // prediction, and on the line flight the CNN's boxes on cross-arms (steel beside the
+        // attachment points) drew two such predictions with the tree detector. It says more than the
+        // far-side notice below, which it replaces for that tree.
+        for c in out.clearances.iter() {
+            let Some(u) = c.unseen_phase else { continue };
+            let t = &mut self.trees[c.tree];
+            if t.unseen_phase_noticed || t.last_severity == ClearanceSeverity::Violation {
+                continue;
+            }
+            t.unseen_phase_noticed = true;
+            t.far_side_noticed = true;
+            let te = &out.trees[c.tree];
+            let inside = u.distance_m < c.required_m;
+            out.alarms.push(Alarm {
+                t_us: out.t_us,
+                severity: Severity::Info,
+                text: format!(
+                    "vegetation: tree {:.1} m high measured {:.1} m from the conductors seen beside it, but the line file's tower geometry puts the phase at {:+.1} m from the line's centre, not seen there, {:.1} m from it{}: pass nearer that phase to measure it",
+                    te.height_m,
+                    c.distance_m,
+                    u.offset_m,
+                    u.distance_m,
+                    if inside {
+                        format!(", inside the required {:.1} m", c.required_m)
+                    } else {
+                        String::new()
+                    }
+                ),
+            });
+        }
         // A clearance taken to the far side's conductors only says little about the tree's own side: the
         // crew hears of it (information, once per tree) while a pass on that side can still measure it.
         for c in out
@@ -1765,6 +1994,8 @@ impl VegetationStage {
                     "severity": c.map_or("ok", |c| c.severity.journal_str()),
                     "confirmed": c.map(|c| c.confirmed),
                     "tree_side_observed": c.and_then(|c| c.tree_side_observed),
+                    "unseen_phase_m": c.and_then(|c| c.unseen_phase).map(|u| u.distance_m),
+                    "unseen_phase_offset_m": c.and_then(|c| c.unseen_phase).map(|u| u.offset_m),
                     "ground": te.ground_source,
                     "tree_boxes": self.boxes.label(),
                 }),
@@ -1828,6 +2059,70 @@ mod tests {
         assert!(tree_side_observed(-9.5, &[0.3], 1.0));
         assert!(tree_side_observed(0.5, &[6.0], 1.0));
         assert!(!tree_side_observed(0.5, &[], 1.0));
+    }
+
+    /// A tree left of the line under the lower left-hand phase, with that phase not tracked: the line
+    /// file's attachment points and the sag of the phases seen put it 2.5 m from the crown, where the
+    /// measured clearance (to the upper phase) is 12 m.
+    #[test]
+    fn an_unseen_nearer_phase_is_predicted_from_the_line_geometry() {
+        // A 200-m span due east; right of it is south (−y). Phases (offset, height above base): upper
+        // and lower on each side at ±4.5 m, attached at 30 and 20 m; 6 m of sag at mid-span.
+        let towers = [
+            (Point3::new(0.0, 0.0, 0.0), None),
+            (Point3::new(200.0, 0.0, 0.0), None),
+        ];
+        let ph = vec![(-4.5, 30.0), (-4.5, 20.0), (4.5, 30.0), (4.5, 20.0)];
+        let phases = vec![ph.clone(), ph];
+        let cfg = VegetationConfig::new(220.0, ClearanceTable::default_fac003());
+        // The crown: its top 6 m left of the centre (y = +6) at 12 m, and points below and around it.
+        let crown: Vec<Point3<f64>> = (0..50)
+            .map(|i| {
+                let a = i as f64 * 0.3;
+                Point3::new(
+                    100.0 + 2.0 * a.cos(),
+                    6.0 + 2.0 * a.sin(),
+                    12.0 - 0.1 * i as f64,
+                )
+            })
+            .chain(std::iter::once(Point3::new(100.0, 6.0, 12.0)))
+            .collect();
+        let top = Point3::new(100.0, 6.0, 12.0);
+        // Seen at mid-span: upper left, upper right, lower right (offset, z).
+        let seen = [(-4.5, 24.0), (4.5, 24.0), (4.5, 14.0)];
+        let u = unseen_phase(&towers, &phases, &top, &crown, &seen, 11.6, 0.0, &cfg)
+            .expect("the lower left-hand phase is predicted nearer");
+        assert!((u.offset_m + 4.5).abs() < 1e-9, "{u:?}");
+        // Nearest crown point to (offset −4.5, z 14): the circle's point nearest the phase.
+        assert!(u.distance_m > 1.5 && u.distance_m < 2.6, "{u:?}");
+        // With that phase seen too, nothing is unseen; nor when the unseen phases are farther.
+        let all = [(-4.5, 24.0), (-4.5, 14.0), (4.5, 24.0), (4.5, 14.0)];
+        assert_eq!(
+            unseen_phase(&towers, &phases, &top, &crown, &all, 2.4, 0.0, &cfg),
+            None
+        );
+        assert_eq!(
+            unseen_phase(&towers, &phases, &top, &crown, &seen, 2.0, 0.0, &cfg),
+            None
+        );
+        // Without the phases' geometry, or with no conductor matching a phase: no prediction.
+        assert_eq!(
+            unseen_phase(&towers, &[], &top, &crown, &seen, 11.6, 0.0, &cfg),
+            None
+        );
+        assert_eq!(
+            unseen_phase(
+                &towers,
+                &phases,
+                &top,
+                &crown,
+                &[(0.0, 24.0)],
+                11.6,
+                0.0,
+                &cfg
+            ),
+            None
+        );
     }
 
     /// A "tree" on a tower's lattice (the demo's CNN box 1.3 m from tower 1's axis, 7 m up) is dropped; a
