@@ -237,7 +237,7 @@ pub fn eval_clearance(a: EvalClearanceArgs) -> Result<()> {
             r.clearances_far_side_only.to_string(),
         ),
         (
-            "  … with the unseen phases' predictions where nearer",
+            "  same, with unseen phases' predictions if nearer",
             f(r.tree_distance_rmse_nearest_m),
         ),
         (
