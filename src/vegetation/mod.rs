@@ -478,13 +478,14 @@ fn unseen_phase(
             if cand.iter().any(|c| c.1 == k && (c.2 - sag).abs() <= tol) {
                 continue;
             }
+            // Phase k's attachment heights on the span's two towers (`phase_chords` checked both).
+            let (za, zb) = (phases_enu[seg][k].1, phases_enu[seg + 1][k].1);
             let mut d: Vec<f64> = crown
                 .iter()
                 .filter_map(|p| {
                     let (fp, op, _) = segment_frac_offset(a, b, p)?;
                     let fp = fp.clamp(0.0, 1.0);
-                    let (_, zc) = *phase_chords(phases_enu, seg, fp)?.get(k)?;
-                    let z = zc - sag * shape(fp) / shape(f);
+                    let z = (1.0 - fp) * za + fp * zb - sag * shape(fp) / shape(f);
                     Some((op - ok).hypot(p.z - z))
                 })
                 .collect();
@@ -1916,7 +1917,8 @@ impl VegetationStage {
             });
         }
         // A phase the line file puts nearer the tree than the conductors measured, but not seen beside
-        // it: the crew hears of it once per tree while a pass nearer that phase can still measure it.
+        // it, near enough to change the tree's severity: the crew hears of it once per tree while a pass
+        // nearer that phase can still measure it.
         // Information, not a warning, even when the prediction lies inside the requirement: it is a
         // prediction, and on the line flight the CNN's boxes on cross-arms (steel beside the
         // attachment points) drew two such predictions with the tree detector. It says more than the
@@ -1924,7 +1926,12 @@ impl VegetationStage {
         for c in out.clearances.iter() {
             let Some(u) = c.unseen_phase else { continue };
             let t = &mut self.trees[c.tree];
-            if t.unseen_phase_noticed || t.last_severity == ClearanceSeverity::Violation {
+            // Only a prediction that changes the severity is worth the crew's attention in flight (the
+            // report shows every one).
+            if t.unseen_phase_noticed
+                || t.last_severity == ClearanceSeverity::Violation
+                || self.requirement.classify(u.distance_m) <= c.severity
+            {
                 continue;
             }
             t.unseen_phase_noticed = true;
@@ -1949,14 +1956,19 @@ impl VegetationStage {
             });
         }
         // A clearance taken to the far side's conductors only says little about the tree's own side: the
-        // crew hears of it (information, once per tree) while a pass on that side can still measure it.
+        // crew hears of it (information, once per tree) while a pass on that side can still measure it —
+        // unless the line file's phases predict that side's conductors (above), which says more.
         for c in out
             .clearances
             .iter()
             .filter(|c| c.tree_side_observed == Some(false))
         {
             let t = &mut self.trees[c.tree];
-            if t.far_side_noticed {
+            let top = Point3::from(out.trees[c.tree].top_enu);
+            let predicted = segment_coords(&self.towers_enu, &top)
+                .and_then(|(seg, f, _)| phase_chords(&self.phases_enu, seg, f))
+                .is_some();
+            if t.far_side_noticed || predicted {
                 continue;
             }
             t.far_side_noticed = true;
