@@ -17,7 +17,9 @@
 //! of tree boxes costs 4× a bare one — that made it skip the very pair that would have confirmed a
 //! violating tree (seen in two consecutive pairs of the demo); under sustained overload it still keeps
 //! up by dropping, at most `VEG_QUEUE_PAIRS` pairs behind. The pair right after the one in work is kept
-//! aside when dropped, and taken back when that one saw a tree that another sighting must confirm.
+//! aside when dropped, and taken back when that one saw a tree that another sighting must confirm; when
+//! it is not needed it stays aside until the next pair is done, which may need it (the tree first seen
+//! in its second pair).
 
 use super::{Alarm, DepthOut, Link, SuccessorHold, TelemetrySource};
 use crate::geo::{Geodetic, MountConfig, UavPose};
@@ -248,6 +250,8 @@ impl VegThread {
         let mut boxes = Some(tree_boxes(&self.setup.boxes));
         let mut stage: Option<VegetationStage> = None;
         let mut next: Option<Arc<DepthOut>> = None;
+        // The last kept pair that was not taken back: the one right before a later pair in work.
+        let mut passed_over: Option<Arc<DepthOut>> = None;
         loop {
             let d = match next.take() {
                 Some(d) => d,
@@ -333,15 +337,35 @@ impl VegThread {
                     // A tree seen once within the warning band needs another sighting: the pair
                     // right after this one, if the link dropped it meanwhile, comes next (the demo's
                     // violating tree is in two consecutive pairs; under load the second was lost).
+                    // Or the one right before it, dropped while the pair before that was in work
+                    // (the demo's violating tree in frames 27 and 28: 27 dropped under 26, 28 the
+                    // first sighting — the tree went unconfirmed in some runs); a stage fed one pair
+                    // out of order joins it like any other (tracks and trees join by position).
                     let kept = self.hold.take().filter(|k| k.cap.frame.index > f.index);
-                    if let Some(k) = kept.filter(|_| confirmation_pending(&out)) {
-                        c.held.fetch_add(1, Ordering::Relaxed);
-                        tracing::debug!(
-                            frame = f.index,
-                            next = k.cap.frame.index,
-                            "vegetation: the dropped next pair is taken back to confirm a tree"
-                        );
-                        next = Some(k);
+                    let pending = confirmation_pending(&out);
+                    let before = passed_over
+                        .take()
+                        .filter(|p| p.cap.frame.index + 1 == f.index);
+                    match (kept, before) {
+                        (Some(k), _) if pending => {
+                            c.held.fetch_add(1, Ordering::Relaxed);
+                            tracing::debug!(
+                                frame = f.index,
+                                next = k.cap.frame.index,
+                                "vegetation: the dropped next pair is taken back to confirm a tree"
+                            );
+                            next = Some(k);
+                        }
+                        (None, Some(p)) if pending => {
+                            c.held.fetch_add(1, Ordering::Relaxed);
+                            tracing::debug!(
+                                frame = f.index,
+                                next = p.cap.frame.index,
+                                "vegetation: the dropped pair before is taken back to confirm a tree"
+                            );
+                            next = Some(p);
+                        }
+                        (k, _) => passed_over = k,
                     }
                     let ev = VegetationEvent {
                         out: Arc::new(out),
