@@ -346,26 +346,22 @@ impl VegThread {
                     let before = passed_over
                         .take()
                         .filter(|p| p.cap.frame.index + 1 == f.index);
-                    match (kept, before) {
-                        (Some(k), _) if pending => {
-                            c.held.fetch_add(1, Ordering::Relaxed);
-                            tracing::debug!(
-                                frame = f.index,
-                                next = k.cap.frame.index,
-                                "vegetation: the dropped next pair is taken back to confirm a tree"
-                            );
-                            next = Some(k);
+                    let back = match (pending, kept, before) {
+                        (true, Some(k), _) => Some((k, "next")),
+                        (true, None, Some(p)) => Some((p, "before")),
+                        (_, k, _) => {
+                            passed_over = k;
+                            None
                         }
-                        (None, Some(p)) if pending => {
-                            c.held.fetch_add(1, Ordering::Relaxed);
-                            tracing::debug!(
-                                frame = f.index,
-                                next = p.cap.frame.index,
-                                "vegetation: the dropped pair before is taken back to confirm a tree"
-                            );
-                            next = Some(p);
-                        }
-                        (k, _) => passed_over = k,
+                    };
+                    if let Some((k, which)) = back {
+                        c.held.fetch_add(1, Ordering::Relaxed);
+                        tracing::debug!(
+                            frame = f.index,
+                            taken = k.cap.frame.index,
+                            "vegetation: the dropped pair {which} is taken back to confirm a tree"
+                        );
+                        next = Some(k);
                     }
                     let ev = VegetationEvent {
                         out: Arc::new(out),
