@@ -1785,8 +1785,8 @@ impl VegetationStage {
             let track = &self.trees[t.id];
             let top = Point3::from(t.top_enu);
             let mut best: Option<Clearance> = None;
-            let mut offsets = Vec::new();
-            let mut observed = Vec::new();
+            // (lateral offset, z) of each conductor trusted beside the tree, at its position.
+            let mut observed: Vec<(f64, f64)> = Vec::new();
             for c in curves {
                 let (s, _) = c.coords_of(&top);
                 let ext = self.cfg.curve_extend_m;
@@ -1795,10 +1795,7 @@ impl VegetationStage {
                     continue;
                 }
                 let q = c.point_at(s);
-                if let Some(o) = line_offset_m(&self.towers_enu, &q) {
-                    offsets.push(o);
-                    observed.push((o, q.z));
-                }
+                observed.extend(line_offset_m(&self.towers_enu, &q).map(|o| (o, q.z)));
                 // Robust minimum: a low quantile of the crown points' distances
                 // (`clearance_quantile`; single mismatches are not the crown).
                 let mut d: Vec<(f64, Point3<f64>)> =
@@ -1835,8 +1832,10 @@ impl VegetationStage {
                 }
             }
             if let Some(b) = best.as_mut() {
-                b.tree_side_observed = line_offset_m(&self.towers_enu, &top)
-                    .map(|o| tree_side_observed(o, &offsets, self.cfg.line_centre_half_width_m));
+                b.tree_side_observed = line_offset_m(&self.towers_enu, &top).map(|o| {
+                    let offsets: Vec<f64> = observed.iter().map(|c| c.0).collect();
+                    tree_side_observed(o, &offsets, self.cfg.line_centre_half_width_m)
+                });
                 b.unseen_phase = unseen_phase(
                     &self.towers_enu,
                     &self.phases_enu,
@@ -1921,8 +1920,8 @@ impl VegetationStage {
         // nearer that phase can still measure it.
         // Information, not a warning, even when the prediction lies inside the requirement: it is a
         // prediction, and on the line flight the CNN's boxes on cross-arms (steel beside the
-        // attachment points) drew two such predictions with the tree detector. It says more than the
-        // far-side notice below, which it replaces for that tree.
+        // attachment points) drew two such predictions with the tree detector. Where it can be made it
+        // says more than the far-side notice below, which is then not sent.
         for c in out.clearances.iter() {
             let Some(u) = c.unseen_phase else { continue };
             let t = &mut self.trees[c.tree];
@@ -1935,7 +1934,6 @@ impl VegetationStage {
                 continue;
             }
             t.unseen_phase_noticed = true;
-            t.far_side_noticed = true;
             let te = &out.trees[c.tree];
             let inside = u.distance_m < c.required_m;
             out.alarms.push(Alarm {
